@@ -1,0 +1,86 @@
+"""The recursive-Lagrangian arm as a Drake LeafSystem."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from systems import dynamics
+from systems.arm_parameters import ArmParameters
+
+__all__ = ["RecursiveLagrangianArm"]
+
+
+class RecursiveLagrangianArm(LeafSystem):
+    """The plant: continuous state ``[q, v]`` whose time derivative is exactly
+    ``[v, forward_dynamics(params, q, v, actuation, J^T F + generalized_force)]``.
+
+    .. code-block:: text
+
+                              ┌────────────────────────┐
+        actuation ───────────►│                        ├──► state
+        applied_force ───────►│ RecursiveLagrangianArm │
+        generalized_force ───►│                        ├──► end_effector_position
+                              └────────────────────────┘
+
+    * ``actuation`` (n): joint torques, N m.
+    * ``applied_force`` (abstract, ``list[PointForce]``): world-frame point forces on the links,
+      the way MultibodyPlant takes ``applied_spatial_force``; unconnected means none.
+    * ``generalized_force`` (n): an extra generalised joint force; unconnected means zero.
+    * ``state`` (2n): ``[q, v]``. ``end_effector_position`` (3): world position of the origin of
+      the last DH frame.
+
+    The plant has no joint stops: a trajectory past a joint limit is integrated and reported by
+    the run's metrics, never clipped here.
+    """
+
+    def __init__(self, params: ArmParameters, initial_state=None):
+        super().__init__()
+        self.params = params
+        n = params.num_joints
+        initial_state = np.zeros(2 * n) if initial_state is None else np.asarray(initial_state)
+        if initial_state.shape != (2 * n,):
+            raise ValueError(f"initial_state: must have {2 * n} entries [q, v], "
+                             f"got shape {initial_state.shape}")
+        self._state_index = self.DeclareContinuousState(BasicVector(initial_state), n, n, 0)
+        self.actuation_port = self.DeclareVectorInputPort("actuation", n)
+        self.applied_force_port = self.DeclareAbstractInputPort(
+            "applied_force", AbstractValue.Make([]))
+        self.generalized_force_port = self.DeclareVectorInputPort("generalized_force", n)
+        self.state_port = self.DeclareStateOutputPort("state", self._state_index)
+        self.end_effector_port = self.DeclareVectorOutputPort(
+            "end_effector_position", 3, self._calc_end_effector, {self.all_state_ticket()})
+
+    def _split_state(self, context) -> tuple[np.ndarray, np.ndarray]:
+        x = context.get_continuous_state_vector().CopyToVector()
+        n = self.params.num_joints
+        return x[:n], x[n:]
+
+    def external_generalized_force(self, context, q) -> np.ndarray | None:
+        """J^T F of the connected point forces plus the connected generalised force, or None."""
+        total = None
+        if self.applied_force_port.HasValue(context):
+            forces = self.applied_force_port.Eval(context)
+            if forces:
+                total = dynamics.generalized_force(self.params, q, forces)
+        if self.generalized_force_port.HasValue(context):
+            extra = self.generalized_force_port.Eval(context)
+            total = extra if total is None else total + extra
+        return total
+
+    def DoCalcTimeDerivatives(self, context, derivatives):
+        q, v = self._split_state(context)
+        tau = self.actuation_port.Eval(context)
+        vdot = dynamics.forward_dynamics(
+            self.params, q, v, tau, self.external_generalized_force(context, q))
+        derivatives.get_mutable_vector().SetFromVector(np.concatenate([v, vdot]))
+
+    def _calc_end_effector(self, context, output):
+        q, _ = self._split_state(context)
+        output.SetFromVector(dynamics.end_effector_position(self.params, q))
+
+    def set_state(self, context, q, v) -> None:
+        """Write [q, v] into this system's (sub)context."""
+        context.get_mutable_continuous_state_vector().SetFromVector(
+            np.concatenate([np.asarray(q, float), np.asarray(v, float)]))
