@@ -1,0 +1,149 @@
+"""Wire the arm, the disturbances and the controller in a DiagramBuilder and run them headless."""
+
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+from systems.arm_parameters import ArmParameters
+from systems.arm_system import RecursiveLagrangianArm
+from systems.disturbances import Disturbance, DisturbanceSource
+from systems.mpc import ModelPredictiveController, MpcSettings
+
+__all__ = ["ArmDiagram", "SimulationResult", "build_diagram", "simulate"]
+
+DEFAULT_SIMULATOR_CONFIG = SimulatorConfig(integration_scheme="runge_kutta3", accuracy=1e-6,
+                                           max_step_size=0.01)
+
+
+@dataclass
+class ArmDiagram:
+    """The built diagram and the handles a caller needs to run and read it."""
+
+    diagram: Diagram
+    arm: RecursiveLagrangianArm
+    disturbances: DisturbanceSource
+    controller: ModelPredictiveController
+    loggers: dict
+
+
+@dataclass
+class SimulationResult:
+    """Logged arrays of one run. Rows are samples every ``log_period`` (``t``) or every controller
+    update (``solver_t``); ``force`` holds each disturbance's world force vector, 3 columns each."""
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    tau: np.ndarray
+    force: np.ndarray
+    solver_t: np.ndarray
+    solver_status: np.ndarray
+    wall_time_s: float
+    diverged_at: float | None = None
+    divergence_reason: str = ""
+    arrays: dict = field(default_factory=dict)
+
+
+def build_diagram(plant: ArmParameters, q0, v0, qd, vd=None,
+                  disturbances: Sequence[Disturbance] = (),
+                  settings: MpcSettings | None = None, model: ArmParameters | None = None,
+                  log_period: float = 0.01, solver=None) -> ArmDiagram:
+    """The closed loop of thesis Figure 1, every subsystem and port named.
+
+    ``model`` is the controller's arm (the plant's by default). ``disturbances`` of kind
+    ``measured`` are fed to the controller's ``measured_disturbance`` port, ``known`` ones are
+    handed to it as a schedule to preview, ``unknown`` ones only push the plant.
+    """
+    n = plant.num_joints
+    vd = np.zeros(n) if vd is None else vd
+    builder = DiagramBuilder()
+    arm = builder.AddNamedSystem("arm", RecursiveLagrangianArm(plant, np.concatenate([q0, v0])))
+    source = builder.AddNamedSystem("disturbances", DisturbanceSource(disturbances, plant))
+    controller = builder.AddNamedSystem("controller", ModelPredictiveController(
+        model or plant, settings, measured=source.measured_disturbances,
+        known=source.known_disturbances, solver=solver))
+    desired = builder.AddNamedSystem(
+        "desired_state", ConstantVectorSource(np.concatenate([qd, vd]).astype(float)))
+    builder.Connect(source.GetOutputPort("applied_force"), arm.applied_force_port)
+    builder.Connect(arm.state_port, controller.estimated_state_port)
+    builder.Connect(desired.get_output_port(), controller.desired_state_port)
+    builder.Connect(controller.actuation_port, arm.actuation_port)
+    if controller.measured_disturbance_port is not None:
+        builder.Connect(source.GetOutputPort("measured_disturbance"),
+                        controller.measured_disturbance_port)
+    loggers = {
+        "state": LogVectorOutput(arm.state_port, builder, log_period),
+        "tau": LogVectorOutput(controller.actuation_port, builder, log_period),
+        "force": LogVectorOutput(source.GetOutputPort("forces"), builder, log_period),
+        "solver_status": LogVectorOutput(controller.solver_status_port, builder,
+                                         controller.dt),
+    }
+    for name, logger in loggers.items():
+        logger.set_name(f"{name}_logger")
+    return ArmDiagram(builder.Build(), arm, source, controller, loggers)
+
+
+def simulate(plant: ArmParameters, q0, v0, qd, duration: float, vd=None,
+             disturbances: Sequence[Disturbance] = (), settings: MpcSettings | None = None,
+             model: ArmParameters | None = None,
+             simulator_config: SimulatorConfig | None = None, log_period: float = 0.01,
+             max_speed: float = 100.0, solver=None) -> SimulationResult:
+    """Run the closed loop for ``duration`` seconds and return the logged arrays.
+
+    The plant is integrated by the Drake Simulator with error control (``simulator_config``,
+    Runge-Kutta 3 at accuracy 1e-6 by default; the thesis used SUNDIALS IDA). A plant whose
+    state turns non-finite or whose joint speed exceeds ``max_speed`` rad/s is stopped there,
+    its arrays kept up to that time and the result marked with ``diverged_at``.
+    """
+    if not duration > 0:
+        raise ValueError(f"duration: must be > 0 s, got {duration}")
+    handles = build_diagram(plant, np.asarray(q0, float), np.asarray(v0, float),
+                            np.asarray(qd, float), vd, disturbances, settings, model,
+                            log_period, solver)
+    simulator = Simulator(handles.diagram)
+    ApplySimulatorConfig(simulator_config or DEFAULT_SIMULATOR_CONFIG, simulator)
+    n = plant.num_joints
+    divergence = {}
+
+    def monitor(root_context):
+        x = handles.arm.GetMyContextFromRoot(root_context).get_continuous_state_vector()
+        x = x.CopyToVector()
+        if not np.all(np.isfinite(x)):
+            divergence["reason"] = "non-finite state"
+        elif np.max(np.abs(x[n:])) > max_speed:
+            divergence["reason"] = f"joint speed above {max_speed} rad/s"
+        else:
+            return EventStatus.Succeeded()
+        divergence["time"] = root_context.get_time()
+        return EventStatus.ReachedTermination(handles.arm, divergence["reason"])
+
+    simulator.set_monitor(monitor)
+    start = time.perf_counter()
+    simulator.Initialize()
+    try:
+        simulator.AdvanceTo(duration)
+    except RuntimeError as error:
+        # An integrator that cannot take a step (e.g. a state blown up between monitor calls).
+        divergence.setdefault("time", simulator.get_context().get_time())
+        divergence.setdefault("reason", f"integration failed: {error}")
+    wall = time.perf_counter() - start
+
+    context = simulator.get_context()
+    logs = {name: logger.FindLog(context) for name, logger in handles.loggers.items()}
+    state = logs["state"].data().T
+    return SimulationResult(
+        t=logs["state"].sample_times().copy(),
+        q=state[:, :n].copy(), v=state[:, n:].copy(),
+        tau=logs["tau"].data().T.copy(),
+        force=logs["force"].data().T.copy(),
+        solver_t=logs["solver_status"].sample_times().copy(),
+        solver_status=logs["solver_status"].data().T.copy(),
+        wall_time_s=wall,
+        diverged_at=divergence.get("time"),
+        divergence_reason=divergence.get("reason", ""),
+    )
