@@ -1,0 +1,130 @@
+"""The closed loop of arm, disturbances and controller, built and run by Drake."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import SimulatorConfig
+
+from diagrams.simulation import build_diagram, simulate
+from systems.arm_parameters import ArmParameters
+from systems.disturbances import Disturbance
+from systems.mpc import MpcSettings, SolverStatus
+
+LIMB = ArmParameters.upper_limb_50th()
+Q0 = np.array([1.39623, -0.6108, 0.26179])
+QD = np.zeros(3)
+CASE1 = dict(profile="constant", magnitude=4.0, direction_deg=90.0, link=1, distance=0.29827,
+             start=0.4, end=4.5)
+
+
+def run_case1(kind, duration=1.0, **options):
+    return simulate(LIMB, Q0, np.zeros(3), QD, duration,
+                    disturbances=[Disturbance(**CASE1, kind=kind)], **options)
+
+
+def test_diagram_names_its_subsystems_and_ports():
+    handles = build_diagram(LIMB, Q0, np.zeros(3), QD,
+                            disturbances=[Disturbance(**CASE1, kind="measured")])
+    names = {system.get_name() for system in handles.diagram.GetSystems()}
+    assert {"arm", "disturbances", "controller", "desired_state", "state_logger", "tau_logger",
+            "force_logger", "solver_status_logger"} <= names
+    assert handles.controller.measured_disturbance_port.size() == 3
+
+
+def test_without_disturbance_the_arm_settles_at_the_nearest_feasible_posture():
+    """qd = 0 puts joint 2 above its upper limit -0.218 rad: the controller holds it at the
+    limit and brings joints 1 and 3 near zero, never commanding torque outside the limits.
+
+    Joint 1 keeps a -0.03 rad offset: the W3 torque penalty trades a little angle error for less
+    of the 7.2 N m that holds the arm up. The discrete loop then rests in a small limit cycle
+    (the torque alternates between two values every update), well under 1e-4 rad.
+    """
+    result = simulate(LIMB, Q0, np.zeros(3), QD, 3.0)
+    final = result.q[-1]
+    assert final[1] == pytest.approx(LIMB.q_upper[1], abs=2e-3)
+    assert abs(final[0]) < 0.05 and abs(final[2]) < 0.05
+    last_second = result.q[result.t >= 2.0]
+    assert np.all(np.ptp(last_second, axis=0) < 1e-4)
+    assert np.all(result.tau >= LIMB.tau_lower) and np.all(result.tau <= LIMB.tau_upper)
+    assert np.all(result.solver_status[1:, SolverStatus.SUCCESS] == 1)
+
+
+def test_measured_disturbance_reacts_at_the_first_update_after_onset():
+    """The 0.4 s onset falls on an update: the measured controller's torque changes from that
+    update on, and matches the unknown one's up to it."""
+    unknown, measured = run_case1("unknown", 0.6), run_case1("measured", 0.6)
+    status_t = measured.solver_t
+    before = np.searchsorted(measured.t, 0.399)
+    np.testing.assert_allclose(measured.tau[:before], unknown.tau[:before], atol=1e-9)
+    after = np.searchsorted(measured.t, 0.401)
+    assert np.max(np.abs(measured.tau[after] - unknown.tau[after])) > 0.5
+    assert len(status_t) > 0
+
+
+def test_known_disturbance_draws_counter_torque_before_onset():
+    unknown, known = run_case1("unknown", 0.6), run_case1("known", 0.6)
+    window = (known.t > 0.3) & (known.t < 0.399)
+    assert np.max(np.abs(known.tau[window] - unknown.tau[window])) > 0.1
+
+
+def test_unknown_disturbance_leaves_the_largest_angle_error():
+    """Integrated squared error from the feasible target (joint 2 at its limit) from onset."""
+    feasible = np.clip(QD, LIMB.q_lower, LIMB.q_upper)
+
+    def integral_sq_error(kind):
+        result = run_case1(kind, 2.0)
+        pushed = result.t >= 0.4
+        error = result.q[pushed] - feasible
+        return np.trapezoid(np.sum(error ** 2, axis=1), result.t[pushed])
+
+    errors = {kind: integral_sq_error(kind) for kind in ("unknown", "measured", "known")}
+    assert errors["unknown"] > 3 * errors["measured"]
+    assert errors["unknown"] > 3 * errors["known"]
+
+
+def test_mixed_kinds_on_several_links_in_one_scenario():
+    disturbances = [
+        Disturbance(**{**CASE1, "end": 1.0}, kind="unknown"),
+        Disturbance(profile="sinusoidal", magnitude=2.0, frequency_hz=3.0, direction_deg=0.0,
+                    link=2, distance=0.2, start=0.2, end=0.8, kind="measured"),
+        Disturbance(profile="constant", magnitude=1.0, direction_deg=180.0, link=3,
+                    distance=0.1, start=0.5, end=0.9, kind="known"),
+    ]
+    result = simulate(LIMB, Q0, np.zeros(3), QD, 1.0, disturbances=disturbances)
+    assert result.force.shape == (len(result.t), 9)
+    assert result.diverged_at is None
+    assert np.all(result.solver_status[1:, SolverStatus.SUCCESS] == 1)
+    # The logged forces are the scheduled ones: link 2's sinusoid is zero outside its window.
+    assert np.all(result.force[result.t < 0.2, 3:6] == 0)
+    assert np.max(np.abs(result.force[(result.t > 0.2) & (result.t < 0.8), 3])) > 1.5
+
+
+def test_the_same_setup_gives_identical_arrays():
+    first, second = run_case1("known", 1.0), run_case1("known", 1.0)
+    for name in ("t", "q", "v", "tau", "force", "solver_t"):
+        np.testing.assert_array_equal(getattr(first, name), getattr(second, name))
+    timing = [SolverStatus.SOLVE_TIME]
+    np.testing.assert_array_equal(np.delete(first.solver_status, timing, axis=1),
+                                  np.delete(second.solver_status, timing, axis=1))
+
+
+def test_tightening_integrator_accuracy_tenfold_changes_case1_by_less_than_1e_6_rad():
+    def trajectory(accuracy):
+        config = SimulatorConfig(integration_scheme="runge_kutta3", accuracy=accuracy,
+                                 max_step_size=0.01)
+        return run_case1("unknown", 5.0, simulator_config=config,
+                         settings=MpcSettings(tolerance=1e-10)).q
+
+    difference = np.max(np.abs(trajectory(1e-7) - trajectory(1e-8)))
+    assert difference < 1e-6
+
+
+def test_a_plant_that_blows_up_is_stopped_and_marked_diverged():
+    """A 2000 N push with a zero torque limit left to resist it: the speed bound stops the run."""
+    weak = LIMB.replace(tau_lower=[-1e-3] * 3, tau_upper=[1e-3] * 3)
+    push = Disturbance(profile="constant", magnitude=2000.0, direction_deg=0.0, link=3,
+                       distance=0.17, start=0.0, end=5.0)
+    result = simulate(weak, Q0, np.zeros(3), QD, 5.0, disturbances=[push], max_speed=50.0)
+    assert result.diverged_at is not None and result.diverged_at < 5.0
+    assert "speed" in result.divergence_reason
+    assert result.t[-1] <= result.diverged_at + 1e-9
+    assert np.all(np.isfinite(result.q))
