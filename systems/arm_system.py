@@ -57,23 +57,14 @@ class RecursiveLagrangianArm(LeafSystem):
         n = self.params.num_joints
         return x[:n], x[n:]
 
-    def external_generalized_force(self, context, q) -> np.ndarray | None:
-        """J^T F of the connected point forces plus the connected generalised force, or None."""
-        total = None
-        if self.applied_force_port.HasValue(context):
-            forces = self.applied_force_port.Eval(context)
-            if forces:
-                total = dynamics.generalized_force(self.params, q, forces)
-        if self.generalized_force_port.HasValue(context):
-            extra = self.generalized_force_port.Eval(context)
-            total = extra if total is None else total + extra
-        return total
-
     def DoCalcTimeDerivatives(self, context, derivatives):
         q, v = self._split_state(context)
         tau = self.actuation_port.Eval(context)
-        vdot = dynamics.forward_dynamics(
-            self.params, q, v, tau, self.external_generalized_force(context, q))
+        point_forces = (self.applied_force_port.Eval(context)
+                        if self.applied_force_port.HasValue(context) else ())
+        extra = (self.generalized_force_port.Eval(context)
+                 if self.generalized_force_port.HasValue(context) else None)
+        vdot = dynamics.forward_dynamics(self.params, q, v, tau, extra, point_forces=point_forces)
         derivatives.get_mutable_vector().SetFromVector(np.concatenate([v, vdot]))
 
     def _calc_end_effector(self, context, output):

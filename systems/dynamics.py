@@ -109,15 +109,19 @@ def _joint_twists(A: np.ndarray) -> np.ndarray:
     """
     n = len(A)
     axis = np.empty((n, 3), dtype=A.dtype)
-    origin = np.empty((n, 3), dtype=A.dtype)
-    axis[0], origin[0] = (0.0, 0.0, 1.0), (0.0, 0.0, 0.0)
-    axis[1:], origin[1:] = A[:-1, :3, 2], A[:-1, :3, 3]
-    D = np.zeros((n, 4, 4), dtype=A.dtype)
-    D[:, 0, 1], D[:, 0, 2] = -axis[:, 2], axis[:, 1]
-    D[:, 1, 0], D[:, 1, 2] = axis[:, 2], -axis[:, 0]
-    D[:, 2, 0], D[:, 2, 1] = -axis[:, 1], axis[:, 0]
-    D[:, :3, 3] = -(D[:, :3, :3] @ origin[:, :, None])[:, :, 0]  # o x z = -z x o
+    axis[0] = (0.0, 0.0, 1.0)
+    axis[1:] = A[:-1, :3, 2]
+    D = np.zeros((n, 16), dtype=A.dtype)
+    # skew(z) laid out row-major in the 4x4: entries (0,1) (0,2) (1,0) (1,2) (2,0) (2,1).
+    D[:, _SKEW_ENTRIES] = axis[:, _SKEW_AXES] * _SKEW_SIGNS
+    D = D.reshape(n, 4, 4)
+    D[1:, :3, 3] = -(D[1:, :3, :3] @ A[:-1, :3, 3:])[:, :, 0]  # o x z = -z x o; o_0 = 0
     return D
+
+
+_SKEW_ENTRIES = np.array([1, 2, 4, 6, 8, 9])
+_SKEW_AXES = np.array([2, 1, 2, 0, 1, 0])
+_SKEW_SIGNS = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

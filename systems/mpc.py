@@ -197,7 +197,9 @@ class ModelPredictiveController(LeafSystem):
         initial_torque = np.clip(settings.per_joint("initial_torque", n),
                                  model.tau_lower, model.tau_upper)
         self._torque_index = self.DeclareDiscreteState(BasicVector(initial_torque))
+        # The last accepted solution (the next warm start) and whether there is one yet.
         self._guess_index = self.DeclareDiscreteState(self.prog.num_vars())
+        self._solved_index = self.DeclareDiscreteState(1)
         status = np.full(SolverStatus.SIZE, np.nan)
         self._status_index = self.DeclareDiscreteState(BasicVector(status))
         self.estimated_state_port = self.DeclareVectorInputPort("estimated_state", 2 * n)
@@ -374,10 +376,10 @@ class ModelPredictiveController(LeafSystem):
         n, model = self.n, self.model
         x = self.estimated_state_port.Eval(context)
         desired = self.desired_state_port.Eval(context)
-        held = np.clip(context.get_discrete_state(self._torque_index).get_value(),
-                       model.tau_lower, model.tau_upper)
+        solved_before = context.get_discrete_state(self._solved_index).get_value()[0] > 0
         status = np.full(SolverStatus.SIZE, np.nan)
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(desired))):
+            held = self._fallback_torque(context, None, solved_before)
             # A broken measurement is not solved on: hold the last torque and record it.
             status[[SolverStatus.SUCCESS, SolverStatus.ATTEMPT, SolverStatus.FAILURES,
                     SolverStatus.SOLVE_TIME]] = (0, SolverStatus.HELD, 1, 0.0)
@@ -392,9 +394,13 @@ class ModelPredictiveController(LeafSystem):
         forces = self.modelled_forces(context.get_time(), np.asarray(measured_values))
         self._set_parameters(q0, v0, qd, vd, forces)
 
+        held = self._fallback_torque(context, q0, solved_before)
         last = context.get_discrete_state(self._guess_index).get_value()
-        warm = (self._shifted(last, q0, v0, forces) if np.any(last != 0)
-                else self.rollout_guess(q0, v0, held, forces))
+        # The first update starts from the initial torque (thesis Table 5: 1 N m), later ones
+        # from the last solution shifted one step.
+        initial = context.get_discrete_state(self._torque_index).get_value()
+        warm = (self._shifted(last, q0, v0, forces) if solved_before
+                else self.rollout_guess(q0, v0, initial, forces))
         attempts = (
             lambda: warm,
             lambda: self.rollout_guess(q0, v0, np.clip(dynamics.gravity(model, q0),
@@ -415,12 +421,26 @@ class ModelPredictiveController(LeafSystem):
                              failures)
                 discrete_state.get_mutable_vector(self._torque_index).SetFromVector(torque)
                 discrete_state.get_mutable_vector(self._guess_index).SetFromVector(solution)
+                discrete_state.get_mutable_vector(self._solved_index).SetFromVector([1.0])
                 discrete_state.get_mutable_vector(self._status_index).SetFromVector(status)
                 return
             failures += 1
         status[:] = (0, solve_time, np.nan, np.nan, SolverStatus.HELD, code, failures)
         discrete_state.get_mutable_vector(self._torque_index).SetFromVector(held)
         discrete_state.get_mutable_vector(self._status_index).SetFromVector(status)
+
+
+    def _fallback_torque(self, context, q0, solved_before: bool) -> np.ndarray:
+        """The safe torque when no attempt solves: the last good torque, clipped to the limits;
+        before any solve has succeeded, the torque that holds the model still against gravity
+        at the measured posture (the thesis's 1 N m first guess would fling the 0.1 kg hand),
+        or the initial torque if the posture itself is unreadable."""
+        model = self.model
+        if solved_before or q0 is None:
+            torque = context.get_discrete_state(self._torque_index).get_value()
+        else:
+            torque = dynamics.gravity(model, q0)
+        return np.clip(torque, model.tau_lower, model.tau_upper)
 
 
 def _solver_code(result) -> float:
