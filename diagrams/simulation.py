@@ -12,7 +12,7 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 from systems.arm_parameters import ArmParameters
 from systems.arm_system import RecursiveLagrangianArm
 from systems.disturbances import Disturbance, DisturbanceSource
-from systems.mpc import ModelPredictiveController, MpcSettings
+from systems.mpc import ModelPredictiveController, MpcSettings, SolverStatus
 
 __all__ = ["ArmDiagram", "SimulationResult", "build_diagram", "simulate"]
 
@@ -33,8 +33,13 @@ class ArmDiagram:
 
 @dataclass
 class SimulationResult:
-    """Logged arrays of one run. Rows are samples every ``log_period`` (``t``) or every controller
-    update (``solver_t``); ``force`` holds each disturbance's world force vector, 3 columns each."""
+    """Logged arrays of one run.
+
+    ``t``, ``q``, ``v``, ``tau``, ``force`` are samples every ``log_period``; ``force`` holds each
+    disturbance's world force vector, 3 columns each. A torque sample at an update time shows the
+    torque held just before that update. ``solver_status`` has one row per controller update
+    (columns ``SolverStatus``), taken at the times ``solver_t``.
+    """
 
     t: np.ndarray
     q: np.ndarray
@@ -134,15 +139,23 @@ def simulate(plant: ArmParameters, q0, v0, qd, duration: float, vd=None,
     wall = time.perf_counter() - start
 
     context = simulator.get_context()
+    # The status logger samples every dt, just before each update; one forced sample at the
+    # end catches the last update. Rows are then keyed by the update time each one carries.
+    status_logger = handles.loggers["solver_status"]
+    status_logger.ForcedPublish(status_logger.GetMyContextFromRoot(context))
     logs = {name: logger.FindLog(context) for name, logger in handles.loggers.items()}
+    status = logs["solver_status"].data().T
+    status = status[~np.isnan(status[:, SolverStatus.TIME])]
+    _, first = np.unique(status[:, SolverStatus.TIME], return_index=True)
+    status = status[np.sort(first)]
     state = logs["state"].data().T
     return SimulationResult(
         t=logs["state"].sample_times().copy(),
         q=state[:, :n].copy(), v=state[:, n:].copy(),
         tau=logs["tau"].data().T.copy(),
         force=logs["force"].data().T.copy(),
-        solver_t=logs["solver_status"].sample_times().copy(),
-        solver_status=logs["solver_status"].data().T.copy(),
+        solver_t=status[:, SolverStatus.TIME].copy(),
+        solver_status=status.copy(),
         wall_time_s=wall,
         diverged_at=divergence.get("time"),
         divergence_reason=divergence.get("reason", ""),

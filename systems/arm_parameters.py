@@ -27,7 +27,9 @@ def _as_float_array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     except (TypeError, ValueError) as error:
         raise ValueError(f"{name}: must be numbers of shape {shape}, got {value!r}") from error
     if array.shape != shape:
-        raise ValueError(f"{name}: must have shape {shape}, got shape {array.shape}")
+        joints = "" if name == "gravity" else f" ({shape[0]} joints, the length of a)"
+        raise ValueError(f"{name}: must have shape {shape}{joints}, got shape {array.shape}: "
+                         f"{array.tolist()}")
     bad = ~np.isfinite(array)
     if bad.any():
         index = tuple(int(i) for i in np.argwhere(bad)[0])

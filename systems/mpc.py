@@ -131,9 +131,10 @@ class SolverStatus:
     ATTEMPT = 4        # 0 warm start, 1 gravity-torque restart, 2 zero-torque restart, 3 held
     SOLVER_CODE = 5    # the solver's own status of the last attempt (SNOPT info, IPOPT status)
     FAILURES = 6       # failed attempts this update
-    SIZE = 7
+    TIME = 7           # simulation time of the update
+    SIZE = 8
     NAMES = ("success", "solve_time_s", "objective", "iterations", "attempt", "solver_code",
-             "failed_attempts")
+             "failed_attempts", "time")
     HELD = 3
 
 
@@ -382,7 +383,8 @@ class ModelPredictiveController(LeafSystem):
             held = self._fallback_torque(context, None, solved_before)
             # A broken measurement is not solved on: hold the last torque and record it.
             status[[SolverStatus.SUCCESS, SolverStatus.ATTEMPT, SolverStatus.FAILURES,
-                    SolverStatus.SOLVE_TIME]] = (0, SolverStatus.HELD, 1, 0.0)
+                    SolverStatus.SOLVE_TIME, SolverStatus.TIME]] = (
+                0, SolverStatus.HELD, 1, 0.0, context.get_time())
             discrete_state.get_mutable_vector(self._torque_index).SetFromVector(held)
             discrete_state.get_mutable_vector(self._status_index).SetFromVector(status)
             return
@@ -418,14 +420,15 @@ class ModelPredictiveController(LeafSystem):
                 torque = solution[self.prog.FindDecisionVariableIndices(self.layout.tau[0])]
                 torque = np.clip(torque, model.tau_lower, model.tau_upper)
                 status[:] = (1, solve_time, result.get_optimal_cost(), np.nan, attempt, code,
-                             failures)
+                             failures, context.get_time())
                 discrete_state.get_mutable_vector(self._torque_index).SetFromVector(torque)
                 discrete_state.get_mutable_vector(self._guess_index).SetFromVector(solution)
                 discrete_state.get_mutable_vector(self._solved_index).SetFromVector([1.0])
                 discrete_state.get_mutable_vector(self._status_index).SetFromVector(status)
                 return
             failures += 1
-        status[:] = (0, solve_time, np.nan, np.nan, SolverStatus.HELD, code, failures)
+        status[:] = (0, solve_time, np.nan, np.nan, SolverStatus.HELD, code, failures,
+                     context.get_time())
         discrete_state.get_mutable_vector(self._torque_index).SetFromVector(held)
         discrete_state.get_mutable_vector(self._status_index).SetFromVector(status)
 

@@ -45,7 +45,7 @@ def test_without_disturbance_the_arm_settles_at_the_nearest_feasible_posture():
     last_second = result.q[result.t >= 2.0]
     assert np.all(np.ptp(last_second, axis=0) < 1e-4)
     assert np.all(result.tau >= LIMB.tau_lower) and np.all(result.tau <= LIMB.tau_upper)
-    assert np.all(result.solver_status[1:, SolverStatus.SUCCESS] == 1)
+    assert np.all(result.solver_status[:, SolverStatus.SUCCESS] == 1)
 
 
 def test_measured_disturbance_reacts_at_the_first_update_after_onset():
@@ -92,7 +92,7 @@ def test_mixed_kinds_on_several_links_in_one_scenario():
     result = simulate(LIMB, Q0, np.zeros(3), QD, 1.0, disturbances=disturbances)
     assert result.force.shape == (len(result.t), 9)
     assert result.diverged_at is None
-    assert np.all(result.solver_status[1:, SolverStatus.SUCCESS] == 1)
+    assert np.all(result.solver_status[:, SolverStatus.SUCCESS] == 1)
     # The logged forces are the scheduled ones: link 2's sinusoid is zero outside its window.
     assert np.all(result.force[result.t < 0.2, 3:6] == 0)
     assert np.max(np.abs(result.force[(result.t > 0.2) & (result.t < 0.8), 3])) > 1.5

@@ -20,9 +20,8 @@ def assert_torque_within_limits(tau, params=LIMB):
 
 
 def updates(result):
-    """Status rows of the updates that ran (the first logged row precedes the first update)."""
-    rows = result.solver_status
-    return rows[~np.isnan(rows[:, SolverStatus.SUCCESS])]
+    """Status rows of the updates that ran, one per update."""
+    return result.solver_status
 
 
 def test_injected_failing_solves_are_survived_and_counted():
@@ -109,9 +108,9 @@ def test_nan_in_the_measured_state_is_held_through_and_counted():
     simulator = Simulator(builder.Build())
     simulator.AdvanceTo(0.6)
     rows = status_log.FindLog(simulator.get_context()).data().T
-    times = status_log.FindLog(simulator.get_context()).sample_times()
-    corrupted = (times > 0.2 + 1e-9) & (times < 0.35 + 1e-9)  # rows logged after each update
+    corrupted = (rows[:, SolverStatus.TIME] >= 0.2 - 1e-9) & (rows[:, SolverStatus.TIME] < 0.35)
     assert np.all(rows[corrupted, SolverStatus.SUCCESS] == 0)
     assert np.all(rows[corrupted, SolverStatus.ATTEMPT] == SolverStatus.HELD)
-    assert np.all(rows[times > 0.45, SolverStatus.SUCCESS] == 1)
+    assert np.count_nonzero(corrupted) == 3
+    assert np.all(rows[rows[:, SolverStatus.TIME] > 0.4, SolverStatus.SUCCESS] == 1)
     assert_torque_within_limits(torque_log.FindLog(simulator.get_context()).data().T)

@@ -1,0 +1,324 @@
+"""The recursive Lagrangian (systems/dynamics.py) against Drake's MultibodyPlant built from the same
+DH table (tests/multibody_reference.py), the independent oracle of SPEC section 1.
+
+Every quantity is compared at the same random states (one seeded generator, ``random_states``),
+for the thesis's planar limb, the 7-joint spatial arm and a generic random DH arm, with the
+relative error
+``|ours - reference| / max(|reference|, 1)`` (absolute near zero, relative for large values).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
+
+from systems import dynamics
+from systems.arm_parameters import ArmParameters
+from systems.dynamics import PointForce
+from tests.multibody_reference import build_multibody_plant
+
+NUM_STATES = 100
+TOLERANCE = 1e-10
+
+
+def random_dh_arm(num_joints: int = 5, seed: int = 1955) -> ArmParameters:
+    """A generic DH arm, to exercise what the two named arms leave out: every a, d, alpha and
+    theta_offset non-zero, centres of mass off every axis, full inertia tensors (products of
+    inertia included) in random principal axes."""
+    rng = np.random.default_rng(seed)
+    n = num_joints
+    inertia = []
+    for _ in range(n):
+        first, second = rng.uniform(0.01, 0.1, size=2)
+        third = rng.uniform(abs(first - second), first + second)  # triangle inequality
+        rotation, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        inertia.append(rotation @ np.diag([first, second, third]) @ rotation.T)
+    return ArmParameters(
+        a=rng.uniform(-0.3, 0.3, n), d=rng.uniform(-0.2, 0.2, n),
+        alpha=rng.uniform(-np.pi, np.pi, n), theta_offset=rng.uniform(-np.pi, np.pi, n),
+        mass=rng.uniform(0.2, 3.0, n), com=rng.uniform(-0.2, 0.2, (n, 3)),
+        inertia=(np.array(inertia) + np.swapaxes(inertia, 1, 2)) / 2,
+        q_lower=np.full(n, -2.0), q_upper=np.full(n, 2.0),
+        tau_lower=np.full(n, -50.0), tau_upper=np.full(n, 50.0), name="random_dh_arm")
+
+
+ARMS = {
+    "upper_limb_50th": ArmParameters.upper_limb_50th,
+    "spatial_arm_7dof": ArmParameters.spatial_arm_7dof,
+    "random_dh_arm": random_dh_arm,
+}
+
+
+@dataclass(frozen=True)
+class ArmState:
+    """A state and the inputs exercised at it: joint angles, velocities, accelerations, torques,
+    and a few point forces (link, distance s from the proximal joint, world-frame force)."""
+
+    q: np.ndarray
+    v: np.ndarray
+    vdot: np.ndarray
+    tau: np.ndarray
+    forces: tuple[PointForce, ...]
+
+
+def random_states(params: ArmParameters, count: int = NUM_STATES, seed: int = 20100501,
+                  limit_margin: float = 0.5, speed: float = 3.0, acceleration: float = 10.0,
+                  torque: float = 20.0, num_forces: int = 3) -> list[ArmState]:
+    """``count`` reproducible states: q uniform over the joint range widened by ``limit_margin``
+    rad on each side (the plant has no stops, so the dynamics must hold past the limits too),
+    v, vdot and tau normal with the given scales, and ``num_forces`` point forces on random
+    links at random s (up to 0.1 m beyond either end of the link) with 10 N-scale components."""
+    rng = np.random.default_rng(seed)
+    n = params.num_joints
+    states = []
+    for _ in range(count):
+        q = rng.uniform(params.q_lower - limit_margin, params.q_upper + limit_margin)
+        forces = []
+        for _ in range(num_forces):
+            link = int(rng.integers(1, n + 1))
+            length = abs(params.a[link - 1])
+            s = float(rng.uniform(-0.1, length + 0.1))
+            forces.append(PointForce(link, s, tuple(rng.normal(scale=10.0, size=3))))
+        states.append(ArmState(
+            q=q,
+            v=rng.normal(scale=speed, size=n),
+            vdot=rng.normal(scale=acceleration, size=n),
+            tau=rng.normal(scale=torque, size=n),
+            forces=tuple(forces)))
+    return states
+
+
+def relative_error(ours, reference) -> float:
+    """|ours - reference| / max(|reference|, 1): relative for large values, absolute near 0."""
+    ours, reference = np.asarray(ours, float), np.asarray(reference, float)
+    return float(np.linalg.norm(ours - reference) / max(np.linalg.norm(reference), 1.0))
+
+
+class PlantOracle:
+    """MultibodyPlant's answers for an ArmParameters, one state at a time."""
+
+    def __init__(self, params: ArmParameters):
+        self.params = params
+        self.plant = build_multibody_plant(params)
+        self.context = self.plant.CreateDefaultContext()
+        self.bodies = [self.plant.GetBodyByName(f"link{i + 1}")
+                       for i in range(params.num_joints)]
+        self.world = self.plant.world_frame()
+
+    def set_state(self, q, v=None) -> None:
+        v = np.zeros(self.params.num_joints) if v is None else v
+        self.plant.SetPositionsAndVelocities(self.context, np.concatenate([q, v]))
+
+    def mass_matrix(self, q):
+        self.set_state(q)
+        return self.plant.CalcMassMatrix(self.context)
+
+    def bias(self, q, v):
+        self.set_state(q, v)
+        return self.plant.CalcBiasTerm(self.context)
+
+    def gravity(self, q):
+        # Drake's tau_g is the generalised force *of* gravity; ours is the torque that holds
+        # the arm against it.
+        self.set_state(q)
+        return -self.plant.CalcGravityGeneralizedForces(self.context)
+
+    def inverse_dynamics(self, q, v, vdot):
+        """Drake's own recursive Newton-Euler, CalcInverseDynamics, with gravity supplied as the
+        force elements' contribution: M vdot + C v - tau_g."""
+        self.set_state(q, v)
+        forces = MultibodyForces(self.plant)
+        self.plant.CalcForceElementsContribution(self.context, forces)
+        return self.plant.CalcInverseDynamics(self.context, vdot, forces)
+
+    def forward_dynamics(self, q, v, tau):
+        self.set_state(q, v)
+        M = self.plant.CalcMassMatrix(self.context)
+        rhs = (tau - self.plant.CalcBiasTerm(self.context)
+               + self.plant.CalcGravityGeneralizedForces(self.context))
+        return np.linalg.solve(M, rhs)
+
+    def point_in_link(self, link: int, s: float) -> np.ndarray:
+        """The point at distance s from link ``link``'s proximal joint, in the link's body
+        frame (= DH frame ``link``)."""
+        return np.array([s - self.params.a[link - 1], 0.0, 0.0])
+
+    def point_position(self, q, link, s):
+        self.set_state(q)
+        frame = self.bodies[link - 1].body_frame()
+        return self.plant.CalcPointsPositions(
+            self.context, frame, self.point_in_link(link, s), self.world)[:, 0]
+
+    def end_effector_position(self, q):
+        self.set_state(q)
+        return self.plant.EvalBodyPoseInWorld(self.context, self.bodies[-1]).translation()
+
+    def point_jacobian(self, q, link, s):
+        self.set_state(q)
+        frame = self.bodies[link - 1].body_frame()
+        return self.plant.CalcJacobianTranslationalVelocity(
+            self.context, JacobianWrtVariable.kV, frame, self.point_in_link(link, s),
+            self.world, self.world)
+
+    def generalized_force(self, q, point_forces):
+        """Each force applied to its body at its point as a spatial force (no moment), then
+        mapped to joint space by the plant: the plant's own J^T F."""
+        self.set_state(q)
+        forces = MultibodyForces(self.plant)
+        for point_force in point_forces:
+            body = self.bodies[point_force.link - 1]
+            R_WB = self.plant.EvalBodyPoseInWorld(self.context, body).rotation()
+            force_in_body = R_WB.inverse() @ np.asarray(point_force.force)
+            body.AddInForce(self.context, self.point_in_link(point_force.link, point_force.s),
+                            SpatialForce(np.zeros(3), force_in_body), body.body_frame(), forces)
+        return self.plant.CalcGeneralizedForces(self.context, forces)
+
+
+@pytest.fixture(scope="module", params=list(ARMS))
+def arm(request):
+    params = ARMS[request.param]()
+    return params, PlantOracle(params), random_states(params)
+
+
+def assert_all_agree(ours_and_reference, what: str) -> None:
+    errors = [relative_error(ours, reference) for ours, reference in ours_and_reference]
+    worst = int(np.argmax(errors))
+    assert errors[worst] <= TOLERANCE, (
+        f"{what}: worst relative error {errors[worst]:.3e} at state {worst} "
+        f"(ours {np.asarray(ours_and_reference[worst][0]).tolist()}, "
+        f"MultibodyPlant {np.asarray(ours_and_reference[worst][1]).tolist()})")
+
+
+def test_random_states_cover_joint_range_and_beyond(arm):
+    params, _, states = arm
+    q = np.array([state.q for state in states])
+    assert len(states) >= 100
+    assert (q.min(axis=0) < params.q_lower).all() and (q.max(axis=0) > params.q_upper).all()
+
+
+def test_mass_matrix_matches_multibody_plant(arm):
+    params, plant, states = arm
+    assert_all_agree([(dynamics.mass_matrix(params, x.q), plant.mass_matrix(x.q))
+                      for x in states], "mass matrix")
+
+
+def test_bias_matches_multibody_plant(arm):
+    params, plant, states = arm
+    assert_all_agree([(dynamics.bias(params, x.q, x.v), plant.bias(x.q, x.v))
+                      for x in states], "bias")
+
+
+def test_gravity_matches_negated_multibody_plant_gravity_forces(arm):
+    params, plant, states = arm
+    assert_all_agree([(dynamics.gravity(params, x.q), plant.gravity(x.q))
+                      for x in states], "gravity")
+
+
+def test_inverse_dynamics_matches_multibody_plant(arm):
+    params, plant, states = arm
+    assert_all_agree([(dynamics.inverse_dynamics(params, x.q, x.v, x.vdot),
+                       plant.inverse_dynamics(x.q, x.v, x.vdot)) for x in states],
+                     "inverse dynamics")
+
+
+def test_inverse_dynamics_without_gravity_matches_multibody_plant(arm):
+    params, plant, states = arm
+    assert_all_agree(
+        [(dynamics.inverse_dynamics(params, x.q, x.v, x.vdot, include_gravity=False),
+          plant.inverse_dynamics(x.q, x.v, x.vdot) - plant.gravity(x.q)) for x in states],
+        "inverse dynamics without gravity")
+
+
+def test_forward_dynamics_matches_multibody_plant(arm):
+    params, plant, states = arm
+    assert_all_agree([(dynamics.forward_dynamics(params, x.q, x.v, x.tau),
+                       plant.forward_dynamics(x.q, x.v, x.tau)) for x in states],
+                     "forward dynamics")
+
+
+def test_forward_dynamics_with_point_forces_matches_multibody_plant(arm):
+    params, plant, states = arm
+    pairs = []
+    for x in states:
+        external = plant.generalized_force(x.q, x.forces)
+        pairs.append((dynamics.forward_dynamics(
+            params, x.q, x.v, x.tau, dynamics.generalized_force(params, x.q, x.forces)),
+            plant.forward_dynamics(x.q, x.v, x.tau + external)))
+    assert_all_agree(pairs, "forward dynamics with point forces")
+
+
+def test_forward_dynamics_with_point_forces_argument_matches_multibody_plant(arm):
+    params, plant, states = arm
+    assert_all_agree(
+        [(dynamics.forward_dynamics(params, x.q, x.v, x.tau, point_forces=x.forces),
+          plant.forward_dynamics(x.q, x.v, x.tau + plant.generalized_force(x.q, x.forces)))
+         for x in states], "forward dynamics with point_forces")
+
+
+def test_end_effector_position_matches_multibody_plant(arm):
+    params, plant, states = arm
+    assert_all_agree([(dynamics.end_effector_position(params, x.q),
+                       plant.end_effector_position(x.q)) for x in states],
+                     "end-effector position")
+
+
+def test_link_poses_match_multibody_plant_body_poses(arm):
+    params, plant, states = arm
+    pairs = []
+    for x in states:
+        poses = dynamics.link_poses(params, x.q)
+        plant.set_state(x.q)
+        for pose, body in zip(poses, plant.bodies):
+            pairs.append((pose, plant.plant.EvalBodyPoseInWorld(
+                plant.context, body).GetAsMatrix4()))
+    assert_all_agree(pairs, "link poses")
+
+
+def test_point_positions_match_multibody_plant(arm):
+    params, plant, states = arm
+    assert_all_agree([(dynamics.point_position(params, x.q, f.link, f.s),
+                       plant.point_position(x.q, f.link, f.s))
+                      for x in states for f in x.forces], "point position")
+
+
+def test_point_jacobians_match_multibody_plant(arm):
+    params, plant, states = arm
+    assert_all_agree([(dynamics.point_jacobian(params, x.q, f.link, f.s),
+                       plant.point_jacobian(x.q, f.link, f.s))
+                      for x in states for f in x.forces], "point Jacobian")
+
+
+def test_point_jacobian_of_every_link_matches_multibody_plant(arm):
+    params, plant, states = arm
+    n = params.num_joints
+    assert_all_agree([(dynamics.point_jacobian(params, x.q, link, 0.1),
+                       plant.point_jacobian(x.q, link, 0.1))
+                      for x in states[:20] for link in range(1, n + 1)],
+                     "point Jacobian, every link")
+
+
+def test_generalized_force_matches_spatial_force_applied_in_multibody_plant(arm):
+    params, plant, states = arm
+    assert_all_agree([(dynamics.generalized_force(params, x.q, x.forces),
+                       plant.generalized_force(x.q, x.forces)) for x in states],
+                     "generalized force")
+
+
+def test_generalized_force_of_single_force_matches_plant_jacobian_transpose(arm):
+    params, plant, states = arm
+    pairs = []
+    for x in states:
+        f = x.forces[0]
+        pairs.append((dynamics.generalized_force(params, x.q, [f]),
+                      plant.point_jacobian(x.q, f.link, f.s).T @ np.asarray(f.force)))
+    assert_all_agree(pairs, "J^T F of one force")
+
+
+def test_no_point_forces_give_zero_generalized_force(arm):
+    params, _, states = arm
+    assert np.array_equal(dynamics.generalized_force(params, states[0].q, []),
+                          np.zeros(params.num_joints))
