@@ -1,0 +1,264 @@
+"""Metrics of one run, as plain functions over the logged numpy arrays (no Drake).
+
+Conventions shared by every function:
+
+* ``t`` (N,) are sample times in s, non-decreasing; ``q`` (N, n) joint angles in rad; ``qd`` (n,)
+  the desired joint angles in rad; ``tau`` (N, n) joint torques in N m.
+* The joint-angle error is ``q - qd`` (rad), signed, so a positive error means the joint is past
+  its target in the positive sense.
+* Time integrals use the trapezoidal rule over ``t``, so a non-uniform log (or one cut short by a
+  divergence) is weighted by time, not by sample count.
+* The torque is a zero-order hold of the controller's output, so for "fraction of time at a limit"
+  each torque sample stands for the interval up to the next sample (see
+  :func:`torque_limit_fraction`).
+
+:func:`variant_metrics` assembles the per-variant dictionary written to ``metrics.json``; everything
+it returns is JSON-serialisable (python floats, lists, ints and ``None`` for undefined values; never
+NaN).
+"""
+
+import math
+
+import numpy as np
+
+__all__ = [
+    "rms_angle_error",
+    "final_angle_error",
+    "max_abs_angle_error",
+    "peak_abs_torque",
+    "torque_limit_fraction",
+    "integral_sq_angle_error",
+    "integral_sq_torque",
+    "cumulative_sq_angle_error",
+    "cumulative_sq_torque",
+    "settling_time",
+    "solver_statistics",
+    "variant_metrics",
+]
+
+DEFAULT_SETTLING_TOLERANCE = 0.02  # rad
+
+# Columns of the controller's solver_status log (systems.mpc.SolverStatus); repeated here as
+# plain numbers so that metrics need neither Drake nor the controller module.
+_SUCCESS, _SOLVE_TIME, _ATTEMPT, _FAILED_ATTEMPTS = 0, 1, 4, 6
+_HELD_ATTEMPT = 3
+
+
+def _times(t) -> np.ndarray:
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1 or t.size == 0:
+        raise ValueError(f"t: must be a non-empty 1-D array of times, got shape {t.shape}")
+    if np.any(np.diff(t) < 0):
+        raise ValueError("t: sample times must be non-decreasing")
+    return t
+
+
+def _per_joint(name: str, values, num_samples: int | None = None) -> np.ndarray:
+    """``values`` as an (N, n) array; a 1-D series is read as a single joint."""
+    values = np.asarray(values, dtype=float)
+    if values.ndim == 1:
+        values = values[:, None]
+    if values.ndim != 2 or values.shape[0] == 0:
+        raise ValueError(f"{name}: must be a non-empty (N, n) array, got shape {values.shape}")
+    if num_samples is not None and values.shape[0] != num_samples:
+        raise ValueError(f"{name}: has {values.shape[0]} samples, t has {num_samples}")
+    return values
+
+
+def _angle_error(q, qd, num_samples: int | None = None) -> np.ndarray:
+    q = _per_joint("q", q, num_samples)
+    qd = np.asarray(qd, dtype=float).reshape(-1)
+    if qd.shape != (q.shape[1],):
+        raise ValueError(f"qd: must have one angle per joint ({q.shape[1]}), got {qd.shape}")
+    return q - qd
+
+
+def _trapezoid(t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Trapezoidal integral of y (N, ...) over t (N,) along axis 0 (np.trapz was renamed
+    np.trapezoid in numpy 2, so it is written out)."""
+    dt = np.diff(t).reshape((-1,) + (1,) * (y.ndim - 1))
+    return np.sum(0.5 * (y[1:] + y[:-1]) * dt, axis=0)
+
+
+def _cumulative_trapezoid(t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Running trapezoidal integral of y (N,) over t (N,), starting at 0 (N,)."""
+    return np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))])
+
+
+def rms_angle_error(t, q, qd) -> np.ndarray:
+    """Time-weighted RMS joint-angle error per joint (n,), rad:
+    ``sqrt( (1/T) integral (q_i - qd_i)^2 dt )`` over the logged span T = t[-1] - t[0].
+
+    A single sample (T = 0) has no span to average over; its RMS is that sample's |error|.
+    """
+    t = _times(t)
+    error = _angle_error(q, qd, t.size)
+    span = t[-1] - t[0]
+    if span == 0:
+        return np.abs(error[-1])
+    return np.sqrt(_trapezoid(t, error ** 2) / span)
+
+
+def final_angle_error(q, qd) -> np.ndarray:
+    """Signed joint-angle error ``q - qd`` at the last sample, per joint (n,), rad."""
+    return _angle_error(q, qd)[-1]
+
+
+def max_abs_angle_error(q, qd) -> np.ndarray:
+    """Largest |q - qd| over the run, per joint (n,), rad. It includes the initial error, which
+    in the thesis cases (from rest at q0 toward qd = 0) is the largest."""
+    return np.max(np.abs(_angle_error(q, qd)), axis=0)
+
+
+def peak_abs_torque(tau) -> np.ndarray:
+    """Largest |tau| over the run, per joint (n,), N m."""
+    return np.max(np.abs(_per_joint("tau", tau)), axis=0)
+
+
+def torque_limit_fraction(t, tau, lower, upper, rtol: float = 1e-6) -> np.ndarray:
+    """Fraction of the run's time (0..1) each joint's torque spends at a torque limit, (n,).
+
+    A torque counts as at a limit when it is within ``rtol * (upper - lower)`` of ``lower`` or
+    ``upper`` (or beyond them). The torque is a zero-order hold, so sample k stands for
+    ``[t_k, t_{k+1})`` and the last sample, which holds over no logged time, carries no weight;
+    a single-sample log is judged by that sample alone.
+    """
+    t = _times(t)
+    tau = _per_joint("tau", tau, t.size)
+    lower = np.broadcast_to(np.asarray(lower, dtype=float), (tau.shape[1],))
+    upper = np.broadcast_to(np.asarray(upper, dtype=float), (tau.shape[1],))
+    band = rtol * (upper - lower)
+    at_limit = (tau >= upper - band) | (tau <= lower + band)
+    span = t[-1] - t[0]
+    if span == 0:
+        return at_limit[-1].astype(float)
+    held_for = np.diff(t)
+    return (held_for @ at_limit[:-1]) / span
+
+
+def integral_sq_angle_error(t, q, qd) -> float:
+    """``integral sum_i (q_i - qd_i)^2 dt`` over the run, rad^2 s (the thesis's "sum of angle
+    error square", Figure 15, at its final time)."""
+    t = _times(t)
+    error = _angle_error(q, qd, t.size)
+    return float(_trapezoid(t, np.sum(error ** 2, axis=1)))
+
+
+def integral_sq_torque(t, tau) -> float:
+    """``integral sum_i tau_i^2 dt`` over the run, N^2 m^2 s (Figure 16 at its final time)."""
+    t = _times(t)
+    tau = _per_joint("tau", tau, t.size)
+    return float(_trapezoid(t, np.sum(tau ** 2, axis=1)))
+
+
+def cumulative_sq_angle_error(t, q, qd) -> np.ndarray:
+    """Running ``integral_0^t sum_i (q_i - qd_i)^2 dt'`` at every sample (N,), rad^2 s; the
+    curves of the thesis's Figure 15."""
+    t = _times(t)
+    error = _angle_error(q, qd, t.size)
+    return _cumulative_trapezoid(t, np.sum(error ** 2, axis=1))
+
+
+def cumulative_sq_torque(t, tau) -> np.ndarray:
+    """Running ``integral_0^t sum_i tau_i^2 dt'`` at every sample (N,), N^2 m^2 s; the curves of
+    the thesis's Figure 16."""
+    t = _times(t)
+    tau = _per_joint("tau", tau, t.size)
+    return _cumulative_trapezoid(t, np.sum(tau ** 2, axis=1))
+
+
+def settling_time(t, q, qd, tolerance: float = DEFAULT_SETTLING_TOLERANCE,
+                  after: float = 0.0) -> float | None:
+    """The earliest sample time (s), no earlier than ``after``, from which every joint stays
+    within ``tolerance`` (rad) of ``qd`` until the end of the run.
+
+    ``None`` if the arm never settles, including when it is outside the band at the last sample
+    (a run that ends while pushed away has not settled, however briefly it was inside before), or
+    when no sample lies at or after ``after``. Resolution is one log sample; no crossing is
+    interpolated.
+    """
+    t = _times(t)
+    error = _angle_error(q, qd, t.size)
+    considered = t >= after
+    if not np.any(considered):
+        return None
+    t, error = t[considered], error[considered]
+    inside = np.all(np.abs(error) <= tolerance, axis=1)
+    if not inside[-1]:
+        return None
+    outside = np.flatnonzero(~inside)
+    first_settled = 0 if outside.size == 0 else outside[-1] + 1
+    return float(t[first_settled])
+
+
+def solver_statistics(solver_status) -> dict:
+    """Summary of the controller's solver log, (K, 7) rows as in ``systems.mpc.SolverStatus``.
+
+    Rows whose success flag is NaN (the state before the first update) are not updates and are
+    ignored. Returns:
+
+    * ``updates``: the number of updates counted;
+    * ``solver_failures``: updates where no attempt succeeded (success == 0);
+    * ``failed_attempts``: failed solver attempts summed over all updates, including those that
+      a restart then rescued;
+    * ``solve_time_ms_median``, ``solve_time_ms_p95``: wall-clock time in the solver per update,
+      ms (``None`` with no timed update);
+    * ``held_updates``: updates that held the last torque (attempt == 3).
+    """
+    status = np.asarray(solver_status, dtype=float)
+    if status.size == 0:
+        status = status.reshape(0, 7)
+    if status.ndim != 2 or status.shape[1] < 7:
+        raise ValueError(f"solver_status: must be a (K, 7) array, got shape {status.shape}")
+    updates = status[np.isfinite(status[:, _SUCCESS])]
+    solve_ms = updates[:, _SOLVE_TIME] * 1e3
+    solve_ms = solve_ms[np.isfinite(solve_ms)]
+    timed = solve_ms.size > 0
+    return {
+        "updates": int(updates.shape[0]),
+        "solver_failures": int(np.sum(updates[:, _SUCCESS] == 0)),
+        "failed_attempts": int(np.nansum(updates[:, _FAILED_ATTEMPTS])),
+        "solve_time_ms_median": float(np.median(solve_ms)) if timed else None,
+        "solve_time_ms_p95": float(np.percentile(solve_ms, 95)) if timed else None,
+        "held_updates": int(np.sum(updates[:, _ATTEMPT] == _HELD_ATTEMPT)),
+    }
+
+
+def _json_number(value) -> float | None:
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _json_list(values) -> list:
+    return [_json_number(v) for v in np.asarray(values, dtype=float).reshape(-1)]
+
+
+def variant_metrics(arrays: dict, wall_time_s: float) -> dict:
+    """The ``metrics.json`` entry of one variant, from its arrays (the run's ``timeseries.npz``
+    keys without the ``V/`` prefix: ``t``, ``q``, ``qd``, ``tau``, ``tau_lower``, ``tau_upper``,
+    ``solver_status``) and the wall-clock time of its simulation (s).
+
+    Per-joint lists: ``rms_angle_error``, ``final_angle_error``, ``max_abs_angle_error`` (rad),
+    ``peak_abs_torque`` (N m), ``torque_limit_fraction`` (0..1). Scalars:
+    ``integral_sq_angle_error`` (rad^2 s), ``integral_sq_torque`` (N^2 m^2 s), ``settling_time``
+    (s, 0.02 rad band, ``None`` if never), ``solver_failures``, ``solve_time_ms_median``,
+    ``solve_time_ms_p95`` (ms), ``wall_time_s`` (s). Undefined values are ``None``, never NaN.
+    """
+    t, q, qd, tau = arrays["t"], arrays["q"], arrays["qd"], arrays["tau"]
+    solver = solver_statistics(arrays["solver_status"])
+    settled = settling_time(t, q, qd)
+    return {
+        "rms_angle_error": _json_list(rms_angle_error(t, q, qd)),
+        "final_angle_error": _json_list(final_angle_error(q, qd)),
+        "max_abs_angle_error": _json_list(max_abs_angle_error(q, qd)),
+        "peak_abs_torque": _json_list(peak_abs_torque(tau)),
+        "torque_limit_fraction": _json_list(torque_limit_fraction(
+            t, tau, arrays["tau_lower"], arrays["tau_upper"])),
+        "integral_sq_angle_error": _json_number(integral_sq_angle_error(t, q, qd)),
+        "integral_sq_torque": _json_number(integral_sq_torque(t, tau)),
+        "settling_time": settled,
+        "solver_failures": solver["solver_failures"],
+        "solve_time_ms_median": solver["solve_time_ms_median"],
+        "solve_time_ms_p95": solver["solve_time_ms_p95"],
+        "wall_time_s": _json_number(wall_time_s),
+    }

@@ -1,0 +1,322 @@
+"""Figures of a run in the layout of the thesis's Figures 9-20, drawn from its saved files only.
+
+A run folder holds ``timeseries.npz`` (arrays keyed ``<variant>/<name>``, see :func:`load_run`) and
+``metrics.json`` (whose ``"scenario"`` names the run). :func:`plot_run` writes
+
+* ``angle_error.png``: joint-angle error ``q - qd`` (rad), one subplot per joint on a shared time
+  axis, every variant overlaid (Figures 9, 11, 13, 17, 19);
+* ``torque.png``: joint torque (N m) per joint, drawn as the zero-order hold it is, with the
+  torque limits dashed (Figures 10, 12, 14, 18, 20);
+* ``cumulative_sq.png``: the running integrals ``integral sum_i (q_i - qd_i)^2 dt`` and
+  ``integral sum_i tau_i^2 dt`` (Figures 15-16), for window-size comparisons or on request.
+
+Disturbance windows are shaded on every time axis. Figures are drawn on Matplotlib's Agg canvas
+directly, never through pyplot, so plotting is headless whatever the environment's backend is.
+
+Run as ``python -m diagrams.plots RUN_DIR [--cumulative]`` to redraw a run's figures.
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+from matplotlib import rc_context
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Patch
+
+from diagrams import metrics
+
+__all__ = ["load_run", "plot_run", "variant_label", "variant_colors", "run_title"]
+
+TIMESERIES_FILE = "timeseries.npz"
+METRICS_FILE = "metrics.json"
+WINDOW_PREFIX = "window_"
+
+# The thesis's three disturbance kinds keep one colour in every figure, so that unknown/measured/
+# known read the same way from Figure 9 to Figure 14; other variants take the default cycle.
+_KIND_COLORS = {"unknown": "tab:red", "measured": "tab:green", "known": "tab:blue"}
+_CYCLE = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
+          "tab:pink", "tab:gray", "tab:olive", "tab:cyan")
+_DISTURBANCE_SHADE = dict(color="tab:orange", alpha=0.13, linewidth=0)
+_LIMIT_LINE = dict(color="0.35", linestyle="--", linewidth=1.0)
+_STYLE = {"font.size": 10, "axes.titlesize": 11, "axes.labelsize": 10, "legend.fontsize": 9,
+          "xtick.labelsize": 9, "ytick.labelsize": 9, "axes.grid": True, "grid.alpha": 0.3}
+# A limit is drawn inside the axes only when that does not stretch the data's own range more than
+# this factor; otherwise the curves would be squashed flat (joint 2's +-60 N m limits against a
+# few N m of torque) and the limit is named at the axes' edge instead.
+_MAX_LIMIT_STRETCH = 1.5
+# The detail inset starts this long before the first disturbance, so its onset is in view, and is
+# drawn only when the response from there on spans less than this fraction of the full y range.
+_DETAIL_LEAD_S = 0.1
+_DETAIL_THRESHOLD = 0.25
+
+
+def load_run(run_dir) -> tuple[dict[str, dict[str, np.ndarray]], dict]:
+    """The run's arrays per variant, ``{variant: {name: array}}`` in saved order, and its
+    metrics (``{}`` if ``metrics.json`` is missing)."""
+    run_dir = Path(run_dir)
+    variants: dict[str, dict[str, np.ndarray]] = {}
+    # Strings are saved as numpy unicode arrays, so no pickle is needed (or allowed) to read them.
+    with np.load(run_dir / TIMESERIES_FILE, allow_pickle=False) as saved:
+        for key in saved.files:
+            variant, _, name = key.partition("/")
+            if not name:
+                continue
+            variants.setdefault(variant, {})[name] = saved[key]
+    metrics_path = run_dir / METRICS_FILE
+    run_metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else {}
+    return variants, run_metrics
+
+
+def run_title(run_metrics: dict, run_dir) -> str:
+    """The scenario's name from ``metrics.json`` (a string, or a mapping with ``name``), else the
+    run folder's name."""
+    scenario = run_metrics.get("scenario")
+    if isinstance(scenario, dict):
+        scenario = scenario.get("name")
+    return str(scenario) if scenario else Path(run_dir).name
+
+
+def variant_label(name: str) -> str:
+    """Legend text of a variant: ``window_2`` reads "window 2 steps"."""
+    if name.startswith(WINDOW_PREFIX):
+        steps = name[len(WINDOW_PREFIX):]
+        return f"window {steps} step" + ("" if steps == "1" else "s")
+    return name.replace("_", " ")
+
+
+def variant_colors(names) -> dict[str, str]:
+    """A fixed colour per variant: the disturbance kinds by kind, the rest in cycle order
+    (skipping the kinds' colours when kinds are present, so that no two lines share one)."""
+    names = list(names)
+    kinds = [n for n in names if n in _KIND_COLORS]
+    free = [c for c in _CYCLE if not kinds or c not in _KIND_COLORS.values()]
+    others = [n for n in names if n not in _KIND_COLORS]
+    colors = {n: _KIND_COLORS[n] for n in kinds}
+    colors.update({n: free[i % len(free)] for i, n in enumerate(others)})
+    return {n: colors[n] for n in names}
+
+
+def _disturbance_windows(variants: dict) -> list[tuple[float, float]]:
+    """Every variant's disturbance windows (s), deduplicated, in time order."""
+    windows = set()
+    for arrays in variants.values():
+        for start, end in np.asarray(arrays.get("disturbance_windows", np.zeros((0, 2))),
+                                     dtype=float).reshape(-1, 2):
+            windows.add((round(float(start), 9), round(float(end), 9)))
+    return sorted(windows)
+
+
+def _shade_windows(axes, windows) -> list:
+    """Shade the windows on every axis; return the one legend handle for them (if any)."""
+    for ax in axes:
+        for start, end in windows:
+            ax.axvspan(start, end, **_DISTURBANCE_SHADE)
+    return [Patch(label="disturbance active", **_DISTURBANCE_SHADE)] if windows else []
+
+
+def _set_range_with_limits(ax, data_low, data_high, limit_low, limit_high, unit) -> bool:
+    """Fit the y axis to the data and draw the limits as dashed lines where they fit without
+    squashing the data (see ``_MAX_LIMIT_STRETCH``); limits left outside are named above the
+    axes, where no curve can be hidden by the note. Returns True if a limit line was drawn."""
+    span = max(data_high - data_low, 1e-9)
+    low, high = data_low, data_high
+    drawn, off_scale = [], []
+    for limit in (limit_low, limit_high):
+        if not np.isfinite(limit):
+            continue
+        if max(high, limit) - min(low, limit) <= _MAX_LIMIT_STRETCH * span:
+            low, high = min(low, limit), max(high, limit)
+            drawn.append(limit)
+        else:
+            off_scale.append(f"{limit:g}")
+    margin = 0.08 * (high - low if high > low else 1.0)
+    ax.set_ylim(low - margin, high + margin)
+    for limit in drawn:
+        ax.axhline(limit, **_LIMIT_LINE)
+    if off_scale:
+        ax.set_title(f"limit{'s' if len(off_scale) > 1 else ''} {', '.join(off_scale)} {unit} "
+                     "off scale", loc="right", fontsize=8, color=_LIMIT_LINE["color"])
+    return bool(drawn)
+
+
+def _new_figure(rows: int, title: str) -> tuple[Figure, list]:
+    per_row = 2.1 if rows <= 4 else 1.6
+    figure = Figure(figsize=(8.0, 1.5 + per_row * rows), layout="constrained")
+    FigureCanvasAgg(figure)
+    axes = figure.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    figure.suptitle(title, fontweight="bold")
+    return figure, list(axes)
+
+
+def _finish(figure: Figure, axes, handles, t_end: float, path: Path) -> Path:
+    axes[-1].set_xlabel("time (s)")
+    axes[-1].set_xlim(0.0, t_end)
+    # One legend below all subplots: it never hides a curve, whatever the scenario's shape.
+    figure.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5),
+                  frameon=False)
+    figure.savefig(path, dpi=130)
+    return path
+
+
+def _add_detail_inset(ax, curves, detail_from: float, windows, limits, step: bool) -> None:
+    """Magnify the response from ``detail_from`` (s) to the end when, at the full scale that the
+    approach from q0 sets, it is too flat to compare variants: the thesis's findings (unknown vs
+    known error, earlier counter-torques) live in those few hundredths of a radian or N m.
+
+    ``curves`` are ``(t, y, color)`` per variant, as drawn on ``ax``; ``limits`` are drawn in the
+    inset too if they fall in its range (joint 2 resting on its upper limit, for one).
+    """
+    pieces = [(t, y, color) for t, y, color in curves if np.any(t >= detail_from)]
+    if not pieces:
+        return
+    detail = np.concatenate([y[t >= detail_from] for t, y, _ in pieces])
+    low, high = float(detail.min()), float(detail.max())
+    full_low, full_high = ax.get_ylim()
+    flat = high - low <= 1e-9 * max(1.0, abs(low), abs(high))
+    if flat or high - low > _DETAIL_THRESHOLD * (full_high - full_low):
+        return  # nothing to magnify, or already readable at full scale
+    margin = max(0.12 * (high - low), 1e-3 * max(abs(low), abs(high), 1.0))
+    t_end = max(float(t[-1]) for t, _, _ in pieces)
+    # The inset goes on the side of the axes away from where the curves run in the detail span.
+    level = (0.5 * (low + high) - full_low) / (full_high - full_low)
+    # It stays clear of the axes' bottom edge so that its tick labels never meet the main ones.
+    bounds = (0.36, 0.15 if level > 0.5 else 0.5, 0.62, 0.42)
+    inset = ax.inset_axes(bounds)
+    for start, end in windows:
+        inset.axvspan(start, end, **_DISTURBANCE_SHADE)
+    for t, y, color in pieces:
+        inset.plot(t, y, color=color, linewidth=1.2, drawstyle="steps-post" if step else "default")
+    for limit in limits:
+        if np.isfinite(limit) and low - margin <= limit <= high + margin:
+            inset.axhline(limit, **_LIMIT_LINE)
+    inset.set_xlim(detail_from, t_end)
+    inset.set_ylim(low - margin, high + margin)
+    inset.tick_params(labelsize=7)
+    inset.grid(True, alpha=0.3)
+    inset.set_title(f"detail from {detail_from:g} s", fontsize=7, loc="left", pad=2)
+    ax.indicate_inset_zoom(inset, edgecolor="0.4", alpha=0.6)
+
+
+def _plot_per_joint(variants: dict, title: str, path: Path, quantity: str, unit: str,
+                    series, limits, limit_label: str, step: bool) -> Path:
+    """The thesis's per-joint layout: one subplot per joint, variants overlaid, disturbance
+    windows shaded, limits dashed, and a detail inset where the disturbance response is small.
+
+    ``series(arrays, joint)`` gives a variant's curve, ``limits(arrays, joint)`` its
+    ``(lower, upper)`` in the same units; ``step`` draws a zero-order hold.
+    """
+    first = next(iter(variants.values()))
+    num_joints = np.atleast_2d(first["q"]).shape[1]
+    colors = variant_colors(variants)
+    windows = _disturbance_windows(variants)
+    figure, axes = _new_figure(num_joints, f"{title}: joint {quantity}")
+    shade = _shade_windows(axes, windows)
+    detail_from = max(0.0, windows[0][0] - _DETAIL_LEAD_S) if windows else None
+    t_end, any_limit = 0.0, False
+    for joint, ax in enumerate(axes):
+        curves = [(arrays["t"], series(arrays, joint), colors[name])
+                  for name, arrays in variants.items()]
+        for (t, y, color), name in zip(curves, variants):
+            ax.plot(t, y, color=color, linewidth=1.4, label=variant_label(name),
+                    drawstyle="steps-post" if step else "default")
+            t_end = max(t_end, float(t[-1]))
+        ax.axhline(0.0, color="black", linewidth=0.6)
+        joint_limits = limits(first, joint)
+        any_limit |= _set_range_with_limits(ax, min(float(y.min()) for _, y, _ in curves),
+                                            max(float(y.max()) for _, y, _ in curves),
+                                            *joint_limits, unit)
+        ax.set_ylabel(f"joint {joint + 1} {quantity} ({unit})")
+        if detail_from is not None:
+            _add_detail_inset(ax, curves, detail_from, windows, joint_limits, step)
+    handles, labels = axes[0].get_legend_handles_labels()
+    handles = [h for h, label in zip(handles, labels)
+               if label in {variant_label(n) for n in variants}] + shade
+    if any_limit:
+        handles.append(axes[0].plot([], [], label=limit_label,
+                                    **_LIMIT_LINE)[0])
+    return _finish(figure, axes, handles, t_end, path)
+
+
+def plot_angle_error(variants: dict, title: str, path: Path) -> Path:
+    """Joint-angle error q - qd (rad) per joint, variants overlaid (Figures 9, 11, 13, 17, 19).
+    The joint limits, as errors, are dashed where they bound the motion, as joint 2's upper
+    limit does when qd2 = 0 lies beyond it."""
+    def limits(arrays, joint):
+        return tuple(float(arrays[key][joint] - arrays["qd"][joint]) if key in arrays
+                     else np.nan for key in ("q_lower", "q_upper"))
+
+    return _plot_per_joint(variants, title, path, "angle error", "rad",
+                           lambda arrays, joint: arrays["q"][:, joint] - arrays["qd"][joint],
+                           limits, "joint limit", step=False)
+
+
+def plot_torque(variants: dict, title: str, path: Path) -> Path:
+    """Joint torque (N m) per joint as the zero-order hold it is, variants overlaid, torque
+    limits dashed (Figures 10, 12, 14, 18, 20)."""
+    return _plot_per_joint(variants, title, path, "torque", "N m",
+                           lambda arrays, joint: arrays["tau"][:, joint],
+                           lambda arrays, joint: (float(arrays["tau_lower"][joint]),
+                                                  float(arrays["tau_upper"][joint])),
+                           "torque limit", step=True)
+
+
+def plot_cumulative_sq(variants: dict, title: str, path: Path) -> Path:
+    """The running sums of squares over time (Figures 15-16), variants overlaid."""
+    colors = variant_colors(variants)
+    figure, axes = _new_figure(2, f"{title}: cumulative sums of squares")
+    shade = _shade_windows(axes, _disturbance_windows(variants))
+    t_end = 0.0
+    for name, arrays in variants.items():
+        t = arrays["t"]
+        style = dict(color=colors[name], linewidth=1.5, label=variant_label(name))
+        axes[0].plot(t, metrics.cumulative_sq_angle_error(t, arrays["q"], arrays["qd"]), **style)
+        axes[1].plot(t, metrics.cumulative_sq_torque(t, arrays["tau"]), **style)
+        t_end = max(t_end, float(t[-1]))
+    axes[0].set_ylabel("∫ Σ (q − qd)² dt (rad² s)")
+    axes[1].set_ylabel("∫ Σ τ² dt (N² m² s)")
+    axes[0].set_title("sum of squared joint-angle errors", loc="left")
+    axes[1].set_title("sum of squared joint torques", loc="left")
+    for ax in axes:
+        ax.set_ylim(bottom=0.0)
+    handles = [h for h in axes[0].get_lines() if not h.get_label().startswith("_")]
+    return _finish(figure, axes, handles + shade, t_end, path)
+
+
+def plot_run(run_dir, cumulative: bool | None = None) -> list[Path]:
+    """Draw a run's figures into ``run_dir`` from its saved files and return their paths.
+
+    ``cumulative`` adds ``cumulative_sq.png``; by default it is drawn when the variants are
+    window sizes (names starting ``window_``), as in the thesis's Case 4.
+    """
+    run_dir = Path(run_dir)
+    variants, run_metrics = load_run(run_dir)
+    if not variants:
+        raise ValueError(f"{run_dir / TIMESERIES_FILE}: holds no variant arrays")
+    title = run_title(run_metrics, run_dir)
+    if cumulative is None:
+        cumulative = all(name.startswith(WINDOW_PREFIX) for name in variants)
+    with rc_context(_STYLE):
+        paths = [plot_angle_error(variants, title, run_dir / "angle_error.png"),
+                 plot_torque(variants, title, run_dir / "torque.png")]
+        if cumulative:
+            paths.append(plot_cumulative_sq(variants, title, run_dir / "cumulative_sq.png"))
+    return paths
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description="Redraw a limb-mpc run's figures.")
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--cumulative", action="store_true",
+                        help="also draw the cumulative sums of squares (Figures 15-16)")
+    parser.add_argument("--headless", action="store_true",
+                        help="accepted for symmetry with the CLI; plotting is always headless")
+    args = parser.parse_args(argv)
+    for path in plot_run(args.run_dir, cumulative=True if args.cumulative else None):
+        print(path)
+
+
+if __name__ == "__main__":
+    main()
