@@ -1,0 +1,61 @@
+# Thesis Case 4 (Sheth 2010, section 4.2, Figures 15-16): no disturbance; optimisation windows of
+# one, two and three time steps, compared by the running sums of squared angle errors and of
+# squared torques (metrics integral_sq_angle_error, integral_sq_torque; figure cumulative_sq.png).
+description: |
+  Case 4: no disturbance; optimisation windows of 1, 2 and 3 steps (thesis Figures 15-16).
+  Expected (thesis): a longer window gives lower torques.
+
+# The arm: the thesis's 50th-percentile limb (Table 4), the built-in default:
+#   link length [0.29827, 0.247374, 0.1717] m, mass [2.8, 0.6, 0.1] kg,
+#   joint limits lower [-0.401, -2.58, -0.9861], upper [2.155, -0.218, 1.2042] rad,
+#   torque limits lower [-47, -58.7, -6], upper [66, 60.3, 12.2] N m.
+arm: {}
+
+# Table 5, "Input Parameters".
+initial_q: [1.39623, -0.6108, 0.26179]   # rad, initial joint angle position
+initial_v: [0.0, 0.0, 0.0]               # rad/s, initial joint angle velocity
+desired_q: [0.0, 0.0, 0.0]               # rad; qd2 = 0 is above joint 2's upper limit -0.218
+                                         # (Table 4): reported as a warning, kept as given
+desired_v: [0.0, 0.0, 0.0]               # rad/s, desired joint angle velocity
+
+controller:
+  dt: 0.05                    # s, Table 5 "Time step"
+  window_steps: 2             # Table 5: 0.1 s = 2 steps; the variants change it
+  w1: [3282.806]              # joint-angle error weight, Tables 7-8 row 1
+  w2: [10.0]                  # joint-velocity error weight, Tables 7-8 row 1
+  w3: [0.1]                   # torque weight, Tables 7-8 row 1
+  torque_mode: constant       # one torque held over the whole window (thesis eq 3.5)
+  solver: snopt
+  initial_torque: [1.0]       # N m, Table 5 "Initial torque"
+  known_force_sampling: mean  # a known force is previewed as its mean over each step
+  tolerance: 1.0e-6
+  max_iterations: 500
+
+# Case 4 has no disturbance.
+disturbances: []
+
+# The thesis integrated with SUNDIALS IDA; here Drake's error-controlled Runge-Kutta 3.
+simulator:
+  integration_scheme: runge_kutta3
+  accuracy: 1.0e-6
+  max_step_size: 0.01         # s
+  use_error_control: true
+  start_time: 0.0
+  target_realtime_rate: 0.0   # as fast as possible
+  publish_every_time_step: false
+
+duration: 5.0                 # s, every thesis case
+log_period: 0.01              # s
+max_speed: 100.0              # rad/s; a faster joint stops the run as diverged
+
+# Window sizes of one, two and three time steps (dt = 0.05 s), thesis Case 4.
+variants:
+  - name: window_1
+    overrides:
+      controller.window_steps: 1
+  - name: window_2
+    overrides:
+      controller.window_steps: 2
+  - name: window_3
+    overrides:
+      controller.window_steps: 3

@@ -1,0 +1,70 @@
+# Thesis Case 5, first part (Sheth 2010, section 4.2, Table 7, Figures 17-18): the Case 1 push,
+# known to the controller, with the joint-velocity weight W2 = 10, 20, 40 (W1/W2 = 328, 164, 82).
+description: |
+  Case 5 (Table 7): Case 1's known 4 N push with W2 = 10, 20, 40 (W1 = 3282.806, W3 = 0.1; thesis Figures 17-18).
+  Expected (thesis): a lower W1/W2 ratio gives larger joint-angle errors.
+
+# The arm: the thesis's 50th-percentile limb (Table 4), the built-in default:
+#   link length [0.29827, 0.247374, 0.1717] m, mass [2.8, 0.6, 0.1] kg,
+#   joint limits lower [-0.401, -2.58, -0.9861], upper [2.155, -0.218, 1.2042] rad,
+#   torque limits lower [-47, -58.7, -6], upper [66, 60.3, 12.2] N m.
+arm: {}
+
+# Table 5, "Input Parameters".
+initial_q: [1.39623, -0.6108, 0.26179]   # rad, initial joint angle position
+initial_v: [0.0, 0.0, 0.0]               # rad/s, initial joint angle velocity
+desired_q: [0.0, 0.0, 0.0]               # rad; qd2 = 0 is above joint 2's upper limit -0.218
+                                         # (Table 4): reported as a warning, kept as given
+desired_v: [0.0, 0.0, 0.0]               # rad/s, desired joint angle velocity
+
+controller:
+  dt: 0.05                    # s, Table 5 "Time step"
+  window_steps: 2             # Table 5 "Optimization window size" 0.1 s = 2 steps of dt
+  w1: [3282.806]              # joint-angle error weight, Tables 7-8 row 1
+  w2: [10.0]                  # Table 7 row 1; the variants change it
+  w3: [0.1]                   # torque weight, Tables 7-8 row 1
+  torque_mode: constant       # one torque held over the whole window (thesis eq 3.5)
+  solver: snopt
+  initial_torque: [1.0]       # N m, Table 5 "Initial torque"
+  known_force_sampling: mean  # a known force is previewed as its mean over each step
+  tolerance: 1.0e-6
+  max_iterations: 500
+
+# Table 6, column "Case 1", known to the controller (Case 5: "same as Case 1 except the weights").
+disturbances:
+  - profile: constant         # row 2 "Force type"
+    magnitude: 4.0            # N, row 5 "Force magnitude"
+    frequency_hz: 0.0         # row 6 "Force freq": none
+    phase: 0.0                # rad
+    direction_deg: 90.0       # row 7 "Force direction": straight up (+y)
+    link: 1                   # row 9 "Link"
+    distance: 0.29827         # m, row 8 "Distance link": the end of link 1, the elbow
+    start: 0.4                # s, row 3 "Disturbance start time"
+    end: 4.5                  # s, row 4 "Disturbance end time"
+    kind: known               # Figures 17-18: "under known disturbance"
+
+# The thesis integrated with SUNDIALS IDA; here Drake's error-controlled Runge-Kutta 3.
+simulator:
+  integration_scheme: runge_kutta3
+  accuracy: 1.0e-6
+  max_step_size: 0.01         # s
+  use_error_control: true
+  start_time: 0.0
+  target_realtime_rate: 0.0   # as fast as possible
+  publish_every_time_step: false
+
+duration: 5.0                 # s, every thesis case
+log_period: 0.01              # s
+max_speed: 100.0              # rad/s; a faster joint stops the run as diverged
+
+# Table 7: (W1, W2, W3) = (3282.806, 10 | 20 | 40, 0.1).
+variants:
+  - name: w2_10
+    overrides:
+      controller.w2: [10.0]     # Table 7 row 1, W1/W2 = 328.2
+  - name: w2_20
+    overrides:
+      controller.w2: [20.0]     # Table 7 row 2, W1/W2 = 164
+  - name: w2_40
+    overrides:
+      controller.w2: [40.0]     # Table 7 row 3, W1/W2 = 82

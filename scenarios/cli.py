@@ -1,0 +1,232 @@
+"""The ``limb-mpc`` command line.
+
+    limb-mpc list
+    limb-mpc run NAME_OR_PATH [--out DIR] [--variant NAME]... [--set key.path=value]... [--jobs N]
+    limb-mpc plot DIR
+    limb-mpc animate DIR [--variant NAME] [--out FILE] [--fps N]
+
+Every command also takes ``--debug`` (a full traceback on an internal error). Exit codes: 0
+success; 2 bad input, reported on one line starting ``error: `` and nothing run; 1 an internal
+error (a short message; the traceback with ``--debug``); 130 interrupted (Ctrl-C). A failed or
+interrupted ``run`` leaves the previous output folder untouched.
+"""
+
+import argparse
+import sys
+import time
+import traceback
+from pathlib import Path
+
+from scenarios import bundled_scenarios
+from scenarios.schema import ScenarioError, parse_key_path, parse_yaml_value, read_scenario_file
+
+__all__ = ["main"]
+
+
+class _UsageError(Exception):
+    """Bad command-line arguments (exit 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse would print the usage and exit; we report one line
+        raise _UsageError(f"{self.prog}: {message}")
+
+
+def _parse_set(text: str) -> tuple[str, object]:
+    path, sep, value = text.partition("=")
+    path = path.strip()
+    if not sep or not path:
+        raise ScenarioError(f"--set: must be key.path=value, got {text!r}")
+    parse_key_path(path, where="--set")
+    return path, parse_yaml_value(value, where=f"--set {path}")
+
+
+def _build_parser() -> _Parser:
+    common = _Parser(add_help=False)
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="print the full traceback of an internal error")
+    parser = _Parser(prog="limb-mpc", parents=[common],
+                     description="Simulate the thesis's MPC-steered upper limb "
+                                 "(Sheth 2010, ch. 4).")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    commands.required = True
+
+    commands.add_parser("list", parents=[common], help="the bundled scenarios")
+
+    run = commands.add_parser("run", parents=[common], help="simulate a scenario's variants",
+                              description="Validate a scenario, simulate its variants and write "
+                                          "metrics.json, timeseries.npz, scenario.yaml and "
+                                          "figures into DIR.")
+    run.add_argument("scenario", metavar="NAME_OR_PATH",
+                     help="a bundled scenario (see 'limb-mpc list') or a YAML file")
+    run.add_argument("--out", metavar="DIR", type=Path,
+                     help="output folder (default runs/<scenario>); replaced only on success")
+    run.add_argument("--variant", metavar="NAME", action="append", dest="variants",
+                     help="run only this variant (repeatable; default all)")
+    run.add_argument("--set", metavar="KEY.PATH=VALUE", action="append", dest="sets",
+                     default=[], help="override a value in every variant, e.g. duration=0.3 or "
+                                      "controller.w2=[20] (the value is YAML; repeatable)")
+    run.add_argument("--jobs", metavar="N", type=int,
+                     help="parallel processes (default one per variant, at most one per core; "
+                          "1 runs in this process)")
+
+    plot = commands.add_parser("plot", parents=[common], help="redraw a run's figures")
+    plot.add_argument("run_dir", metavar="DIR", type=Path)
+
+    animate = commands.add_parser("animate", parents=[common],
+                                  help="a GIF of the arm with its force arrows")
+    animate.add_argument("run_dir", metavar="DIR", type=Path)
+    animate.add_argument("--variant", metavar="NAME", help="default: the first variant")
+    animate.add_argument("--out", metavar="FILE", type=Path,
+                         help="default: DIR/animation_<variant>.gif")
+    animate.add_argument("--fps", type=int, default=20, help="frames per second (default 20)")
+    return parser
+
+
+# ---------------------------------------------------------------------------------- commands
+def _first_line(text) -> str:
+    lines = str(text or "").strip().splitlines()
+    return lines[0] if lines else ""
+
+
+def _list(args) -> int:
+    bundled = bundled_scenarios()
+    width = max(len(name) for name in bundled)
+    for name, path in bundled.items():
+        try:
+            description = _first_line(read_scenario_file(path).get("description"))
+        except ScenarioError as error:
+            description = f"(unreadable: {error})"
+        print(f"{name:<{width}}  {description}")
+    return 0
+
+
+def _format_table(metrics: dict) -> str:
+    """The main metrics per variant, one row each."""
+    variants = metrics["variants"]
+    n = max((len(entry.get("rms_angle_error") or []) for entry in variants.values()), default=0)
+
+    def number(value, spec):
+        return "-" if value is None else format(value, spec)
+
+    header = (["variant"] + [f"rms e{j + 1} rad" for j in range(n)]
+              + [f"peak|tau{j + 1}| Nm" for j in range(n)]
+              + ["settle s", "fails", "solve ms", "note"])
+    rows = []
+    for name, entry in variants.items():
+        rms = entry.get("rms_angle_error") or [None] * n
+        peak = entry.get("peak_abs_torque") or [None] * n
+        note = (f"diverged at {entry['diverged_at']:.3f} s" if entry.get("diverged_at") is not None
+                else "")
+        rows.append([name] + [number(x, ".4f") for x in rms] + [number(x, ".2f") for x in peak]
+                    + [number(entry.get("settling_time"), ".2f"),
+                       str(entry.get("solver_failures", "-")),
+                       number(entry.get("solve_time_ms_median"), ".1f"), note])
+    widths = [max(len(row[i]) for row in [header] + rows) for i in range(len(header))]
+    lines = ["  ".join(cell.ljust(w) if i in (0, len(header) - 1) else cell.rjust(w)
+                       for i, (cell, w) in enumerate(zip(row, widths))).rstrip()
+             for row in [header] + rows]
+    return "\n".join(lines)
+
+
+def _run(args) -> int:
+    from scenarios.runner import prepare_run, run_scenario
+
+    sets = [_parse_set(text) for text in args.sets]
+    if args.jobs is not None and args.jobs < 1:
+        raise ScenarioError(f"--jobs: must be >= 1, got {args.jobs}")
+    prepared = prepare_run(args.scenario, args.out, args.variants, sets)
+    for warning in dict.fromkeys(w for ws in prepared.warnings.values() for w in ws):
+        print(f"warning: {warning}", file=sys.stderr)
+    start = time.perf_counter()
+
+    def progress(done, total, run):
+        status = (f"diverged at {run.diverged_at:.3f} s ({run.divergence_reason})"
+                  if run.diverged_at is not None else "ok")
+        failures = int((run.arrays["solver_status"][:, 0] == 0).sum())
+        print(f"[{done}/{total}] {prepared.name}/{run.name}: {status}, simulated in "
+              f"{run.wall_time_s:.1f} s, {failures} solver failures "
+              f"({time.perf_counter() - start:.1f} s elapsed)", file=sys.stderr, flush=True)
+
+    try:
+        summary = run_scenario(None, jobs=args.jobs, progress=progress, prepared=prepared)
+    except KeyboardInterrupt:
+        print(f"interrupted: nothing written, {prepared.out} left unchanged", file=sys.stderr)
+        return 130
+    except Exception as error:
+        error.add_note(f"{prepared.out} left unchanged")
+        raise
+    print(f"wrote {summary.out}/ (metrics.json, timeseries.npz, scenario.yaml"
+          f"{''.join(', ' + p.name for p in summary.figures)})", file=sys.stderr)
+    print(_format_table(summary.metrics))
+    return 0
+
+
+def _require_run_dir(run_dir: Path) -> None:
+    from scenarios.runner import TIMESERIES_FILE
+
+    if not (run_dir / TIMESERIES_FILE).is_file():
+        raise ScenarioError(f"{run_dir}: not a run folder: no {TIMESERIES_FILE}, "
+                            f"got {str(run_dir)!r}")
+
+
+def _plot(args) -> int:
+    from diagrams.plots import plot_run
+
+    _require_run_dir(args.run_dir)
+    for path in plot_run(args.run_dir):
+        print(path)
+    return 0
+
+
+def _animate(args) -> int:
+    from diagrams.animation import animate_run
+
+    _require_run_dir(args.run_dir)
+    if args.fps < 1:
+        raise ScenarioError(f"--fps: must be >= 1, got {args.fps}")
+    if args.variant is not None:
+        import numpy as np
+
+        from scenarios.runner import TIMESERIES_FILE
+
+        with np.load(args.run_dir / TIMESERIES_FILE) as saved:
+            names = list(dict.fromkeys(key.split("/", 1)[0] for key in saved.files))
+        if args.variant not in names:
+            raise ScenarioError(f"{args.run_dir}: --variant: no variant named {args.variant!r} "
+                                f"(the run has {', '.join(names)}), got {args.variant!r}")
+    print(animate_run(args.run_dir, variant=args.variant, out=args.out, fps=args.fps))
+    return 0
+
+
+_COMMANDS = {"list": _list, "run": _run, "plot": _plot, "animate": _animate}
+
+
+def main(argv=None) -> int:
+    """Run the command line; return the exit code (see the module docstring)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    debug = "--debug" in argv
+    try:
+        args = _build_parser().parse_args(argv)
+        return _COMMANDS[args.command](args)
+    except SystemExit as exit_:  # --help
+        return exit_.code if isinstance(exit_.code, int) else 0
+    except (_UsageError, ScenarioError) as error:
+        print(f"error: {' '.join(str(error).split())}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except Exception as error:
+        if debug:
+            traceback.print_exc()
+        else:
+            notes = "; ".join(getattr(error, "__notes__", []))
+            print(f"internal error: {type(error).__name__}: {' '.join(str(error).split())}"
+                  f"{'; ' + notes if notes else ''} (rerun with --debug for the traceback)",
+                  file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,313 @@
+"""Run a scenario's variants and write a run folder (what ``limb-mpc run`` does, for scripts).
+
+A run folder holds:
+
+* ``metrics.json``: ``{"scenario": name, "warnings": [...], "variants": {V: {...}}}``, each
+  variant's entry :func:`diagrams.metrics.variant_metrics` plus ``diverged_at`` (s or null),
+  ``divergence_reason`` and its ``warnings``;
+* ``timeseries.npz``: per variant ``V``, the arrays ``V/<key>`` for every key of
+  :data:`ARRAY_KEYS` (see :func:`variant_arrays`);
+* ``scenario.yaml``: the scenario with every value spelled out and the variants that ran, which
+  ``limb-mpc run DIR/scenario.yaml`` reruns to the same arrays;
+* the figures of :func:`diagrams.plots.plot_run`.
+
+The folder is written under a temporary name beside it and renamed into place only once every
+variant has finished and every file is written, so a failed or interrupted run leaves the
+previous folder as it was.
+"""
+
+import json
+import math
+import multiprocessing
+import os
+import shlex
+import shutil
+import tempfile
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from diagrams.simulation import simulate
+from scenarios.schema import (Scenario, ScenarioError, load_and_validate, locate_scenario,
+                              resolve, resolved_document, scenario_data)
+
+__all__ = [
+    "ARRAY_KEYS",
+    "METRICS_FILE",
+    "TIMESERIES_FILE",
+    "SCENARIO_FILE",
+    "VariantRun",
+    "RunSummary",
+    "RunError",
+    "simulate_scenario",
+    "variant_arrays",
+    "default_jobs",
+    "prepare_run",
+    "run_scenario",
+]
+
+METRICS_FILE = "metrics.json"
+TIMESERIES_FILE = "timeseries.npz"
+SCENARIO_FILE = "scenario.yaml"
+ARRAY_KEYS = ("t", "q", "v", "tau", "force", "solver_t", "solver_status", "qd", "tau_lower",
+              "tau_upper", "q_lower", "q_upper", "disturbance_windows", "disturbance_kinds",
+              "disturbance_links", "disturbance_distances", "link_lengths")
+
+
+class RunError(RuntimeError):
+    """A variant's simulation failed (not bad input: a bug or a crash); the message names it."""
+
+
+@dataclass
+class VariantRun:
+    """One simulated variant: its arrays (keys :data:`ARRAY_KEYS`) and how the run ended."""
+
+    name: str
+    arrays: dict
+    wall_time_s: float
+    diverged_at: float | None = None
+    divergence_reason: str = ""
+
+
+@dataclass
+class RunSummary:
+    """What :func:`run_scenario` wrote: the folder, its metrics and its figures."""
+
+    out: Path
+    metrics: dict
+    figures: list = field(default_factory=list)
+
+
+def variant_arrays(s: Scenario, result) -> dict:
+    """The ``timeseries.npz`` arrays of one variant, from its scenario and its
+    :class:`diagrams.simulation.SimulationResult`:
+
+    ``t`` (N,), ``q``, ``v``, ``tau`` (N, n), ``force`` (N, 3m) the m disturbances' world force
+    vectors, ``solver_t`` (K,), ``solver_status`` (K, SolverStatus.SIZE) with the columns of
+    ``systems.mpc.SolverStatus``; the scenario's ``qd`` (n,); the plant's ``tau_lower``,
+    ``tau_upper``, ``q_lower``, ``q_upper`` (n,) and DH ``link_lengths`` (n,, the ``a``
+    column); per disturbance its
+    ``disturbance_windows`` (m, 2) [start, end] s, ``disturbance_kinds`` (m,) text,
+    ``disturbance_links`` (m,) 1-based and ``disturbance_distances`` (m,) m.
+    """
+    plant = s.plant()
+    d = s.disturbances
+    return {
+        "t": np.asarray(result.t, float),
+        "q": np.asarray(result.q, float),
+        "v": np.asarray(result.v, float),
+        "tau": np.asarray(result.tau, float),
+        "force": np.asarray(result.force, float).reshape(len(result.t), 3 * len(d)),
+        "solver_t": np.asarray(result.solver_t, float),
+        "solver_status": np.asarray(result.solver_status, float),
+        "qd": np.asarray(s.desired_q, float),
+        "tau_lower": np.array(plant.tau_lower),
+        "tau_upper": np.array(plant.tau_upper),
+        "q_lower": np.array(plant.q_lower),
+        "q_upper": np.array(plant.q_upper),
+        "disturbance_windows": np.array([[x.start, x.end] for x in d], float).reshape(-1, 2),
+        "disturbance_kinds": np.array([x.kind for x in d], dtype="<U8"),
+        "disturbance_links": np.array([x.link for x in d], dtype=np.int64),
+        "disturbance_distances": np.array([x.distance for x in d], float),
+        "link_lengths": np.array(plant.a),
+    }
+
+
+def simulate_scenario(s: Scenario, name: str = "") -> VariantRun:
+    """Simulate one resolved, validated scenario (see :func:`diagrams.simulation.simulate`)."""
+    result = simulate(
+        s.plant(), s.initial_q, s.initial_v, s.desired_q, s.duration, vd=s.desired_v,
+        disturbances=s.disturbances, settings=s.controller,
+        model=s.model() if s.controller_arm is not None else None,
+        simulator_config=s.simulator, log_period=s.log_period, max_speed=s.max_speed)
+    return VariantRun(name=name, arrays=variant_arrays(s, result),
+                      wall_time_s=float(result.wall_time_s), diverged_at=result.diverged_at,
+                      divergence_reason=result.divergence_reason)
+
+
+def _run_variant(name: str, data: dict, where: str) -> VariantRun:
+    """A worker's job. It is handed the scenario as plain data (Drake's SimulatorConfig does not
+    pickle) and resolves it again, which the serial path does too, so both give the same arrays."""
+    return simulate_scenario(resolve(data, where=where), name)
+
+
+def default_jobs(num_variants: int) -> int:
+    """One process per variant, at most one per usable core."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(num_variants, cores))
+
+
+@dataclass
+class PreparedRun:
+    """A scenario loaded and validated, ready to run: nothing has been simulated or written."""
+
+    name: str
+    source: Path
+    base: Scenario
+    variants: list  # [(name, Scenario)]
+    warnings: dict  # variant name -> [warning]
+    out: Path
+    sets: list
+
+
+def _check_out(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise ScenarioError(f"{out}: --out: exists and is not a folder, got a file")
+    if out.is_dir() and any(out.iterdir()) and not (out / METRICS_FILE).is_file():
+        # The folder is replaced as a whole; never replace one that is not a previous run.
+        raise ScenarioError(f"{out}: --out: exists and is not a limb-mpc run folder (no "
+                            f"{METRICS_FILE}); choose another folder, got {str(out)!r}")
+
+
+def prepare_run(path_or_name, out=None, variants: Sequence[str] | None = None,
+                sets: Sequence[tuple[str, Any]] = ()) -> PreparedRun:
+    """Load, resolve and validate every chosen variant; raise :class:`ScenarioError` on any bad
+    input, before anything runs. ``out`` defaults to ``runs/<scenario name>``."""
+    source = locate_scenario(path_or_name)
+    name, base, checked = load_and_validate(source, variants, sets)
+    resolved = [(variant_name, scenario) for variant_name, scenario, _ in checked]
+    warnings = {variant_name: warnings for variant_name, _, warnings in checked}
+    out = Path(out) if out is not None else Path("runs") / name
+    _check_out(out)
+    return PreparedRun(name, source, base, resolved, warnings, out, list(sets))
+
+
+def _json_safe(value):
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _json_safe(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _simulate_all(prepared: PreparedRun, jobs: int, progress) -> dict:
+    where = str(prepared.source)
+    jobs_list = [(name, scenario_data(s)) for name, s in prepared.variants]
+    total, runs = len(jobs_list), {}
+    if jobs <= 1:
+        for name, data in jobs_list:
+            try:
+                runs[name] = _run_variant(name, data, where)
+            except (KeyboardInterrupt, SystemExit):
+                raise
+            except Exception as error:
+                raise RunError(f"variant {name}: {type(error).__name__}: {error}") from error
+            progress(len(runs), total, runs[name])
+        return runs
+    executor = ProcessPoolExecutor(max_workers=min(jobs, total),
+                                   mp_context=multiprocessing.get_context("spawn"))
+    try:
+        futures = {executor.submit(_run_variant, name, data, where): name
+                   for name, data in jobs_list}
+        for future in as_completed(futures):
+            name = futures[future]
+            try:
+                runs[name] = future.result()
+            except Exception as error:
+                raise RunError(f"variant {name}: {type(error).__name__}: {error}") from error
+            progress(len(runs), total, runs[name])
+    except BaseException:
+        # Stop the variants still running too, rather than leave them computing unseen (the
+        # executor has no public way to, hence its process table).
+        processes = list((getattr(executor, "_processes", None) or {}).values())
+        executor.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            process.terminate()
+        raise
+    executor.shutdown(wait=True)
+    return runs
+
+
+def _metrics(prepared: PreparedRun, runs: dict) -> dict:
+    from diagrams.metrics import variant_metrics
+
+    all_warnings = []
+    for variant_warnings in prepared.warnings.values():
+        all_warnings += [w for w in variant_warnings if w not in all_warnings]
+    entries = {}
+    for name, _ in prepared.variants:
+        run = runs[name]
+        entry = dict(variant_metrics(run.arrays, run.wall_time_s))
+        entry["diverged_at"] = run.diverged_at
+        entry["divergence_reason"] = run.divergence_reason
+        entry["warnings"] = list(prepared.warnings[name])
+        entries[name] = entry
+    return _json_safe({"scenario": prepared.name, "warnings": all_warnings,
+                       "variants": entries})
+
+
+def _write(prepared: PreparedRun, runs: dict, folder: Path, plots: bool) -> list:
+    metrics = _metrics(prepared, runs)
+    (folder / METRICS_FILE).write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
+    arrays = {f"{name}/{key}": runs[name].arrays[key]
+              for name, _ in prepared.variants for key in ARRAY_KEYS}
+    np.savez_compressed(folder / TIMESERIES_FILE, **arrays)
+    command = ["limb-mpc", "run", str(prepared.source)]
+    for path, value in prepared.sets:
+        command += ["--set", f"{path}={json.dumps(value)}"]
+    header = (f"Resolved by limb-mpc: {shlex.join(command)}\n"
+              f"Every value spelled out; rerun with: limb-mpc run <this folder>/{SCENARIO_FILE}")
+    (folder / SCENARIO_FILE).write_text(
+        resolved_document(prepared.name, prepared.base, prepared.variants, header))
+    if not plots:
+        return []
+    from diagrams.plots import plot_run
+
+    return [Path(p) for p in plot_run(folder)]
+
+
+def _commit(folder: Path, out: Path) -> None:
+    """Swap the finished folder into place; the old one is removed only after the swap."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(folder, 0o777 & ~umask)  # mkdtemp makes it private
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        old.rmdir()
+        os.rename(out, old)
+        os.rename(folder, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.rename(folder, out)
+
+
+def run_scenario(path_or_name, out=None, variants: Sequence[str] | None = None,
+                 sets: Sequence[tuple[str, Any]] = (), jobs: int | None = None,
+                 progress: Callable | None = None, plots: bool = True,
+                 prepared: PreparedRun | None = None) -> RunSummary:
+    """Validate, simulate every chosen variant (``jobs`` processes; 1 runs them one after the
+    other in this process) and write the run folder ``out`` (``runs/<name>`` by default).
+
+    ``progress(done, total, VariantRun)`` is called as each variant finishes. Raises
+    :class:`ScenarioError` for bad input (nothing run, nothing written) and :class:`RunError` if
+    a simulation fails; on any failure or interruption ``out`` is left as it was.
+    """
+    prepared = prepared or prepare_run(path_or_name, out, variants, sets)
+    jobs = default_jobs(len(prepared.variants)) if jobs is None else int(jobs)
+    if jobs < 1:
+        raise ScenarioError(f"--jobs: must be >= 1, got {jobs}")
+    progress = progress or (lambda done, total, run: None)
+    out = prepared.out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    folder = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    try:
+        runs = _simulate_all(prepared, jobs, progress)
+        figures = _write(prepared, runs, folder, plots)
+        metrics = json.loads((folder / METRICS_FILE).read_text())
+        _commit(folder, out)
+    finally:
+        if folder.exists():
+            shutil.rmtree(folder, ignore_errors=True)
+    return RunSummary(out=out, metrics=metrics, figures=[out / p.name for p in figures])
