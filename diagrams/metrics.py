@@ -192,7 +192,7 @@ def settling_time(t, q, qd, tolerance: float = DEFAULT_SETTLING_TOLERANCE,
 
 
 def solver_statistics(solver_status) -> dict:
-    """Summary of the controller's solver log, (K, 7) rows as in ``systems.mpc.SolverStatus``.
+    """Summary of the controller's solver log, (K, 8) rows as in ``systems.mpc.SolverStatus``.
 
     Rows whose success flag is NaN (the state before the first update) are not updates and are
     ignored. Returns:
@@ -207,9 +207,9 @@ def solver_statistics(solver_status) -> dict:
     """
     status = np.asarray(solver_status, dtype=float)
     if status.size == 0:
-        status = status.reshape(0, 7)
-    if status.ndim != 2 or status.shape[1] < 7:
-        raise ValueError(f"solver_status: must be a (K, 7) array, got shape {status.shape}")
+        status = status.reshape(0, 8)
+    if status.ndim != 2 or status.shape[1] < 7:  # the time column (8th) is not needed here
+        raise ValueError(f"solver_status: must be a (K, 8) array, got shape {status.shape}")
     updates = status[np.isfinite(status[:, _SUCCESS])]
     solve_ms = updates[:, _SOLVE_TIME] * 1e3
     solve_ms = solve_ms[np.isfinite(solve_ms)]
@@ -241,12 +241,19 @@ def variant_metrics(arrays: dict, wall_time_s: float) -> dict:
     Per-joint lists: ``rms_angle_error``, ``final_angle_error``, ``max_abs_angle_error`` (rad),
     ``peak_abs_torque`` (N m), ``torque_limit_fraction`` (0..1). Scalars:
     ``integral_sq_angle_error`` (rad^2 s), ``integral_sq_torque`` (N^2 m^2 s), ``settling_time``
-    (s, 0.02 rad band, ``None`` if never), ``solver_failures``, ``solve_time_ms_median``,
+    (s, ``None`` if never), ``solver_failures``, ``solve_time_ms_median``,
     ``solve_time_ms_p95`` (ms), ``wall_time_s`` (s). Undefined values are ``None``, never NaN.
+
+    ``settling_time`` is the classic control one: the time after which every joint stays within
+    0.02 rad of where it comes to rest (its mean over the run's last 0.25 s); an arm still
+    swinging by more than the band at the end has not settled (``None``). Against qd itself it would be undefined for every
+    thesis case: qd_2 = 0 lies beyond joint 2's limit, and the torque penalty W3 leaves joint 1
+    ~0.03 rad short of qd_1 = 0 even undisturbed; the angle errors above show those offsets.
     """
     t, q, qd, tau = arrays["t"], arrays["q"], arrays["qd"], arrays["tau"]
     solver = solver_statistics(arrays["solver_status"])
-    settled = settling_time(t, q, qd)
+    rest = np.mean(q[t >= t[-1] - 0.25], axis=0)
+    settled = settling_time(t, q, rest)
     return {
         "rms_angle_error": _json_list(rms_angle_error(t, q, qd)),
         "final_angle_error": _json_list(final_angle_error(q, qd)),

@@ -36,8 +36,8 @@ class SimulationResult:
     """Logged arrays of one run.
 
     ``t``, ``q``, ``v``, ``tau``, ``force`` are samples every ``log_period``; ``force`` holds each
-    disturbance's world force vector, 3 columns each. A torque sample at an update time shows the
-    torque held just before that update. ``solver_status`` has one row per controller update
+    disturbance's world force vector, 3 columns each. ``tau`` is the torque held from each sample
+    time on (at an update instant, the torque that update set). ``solver_status`` has one row per controller update
     (columns ``SolverStatus``), taken at the times ``solver_t``.
     """
 
@@ -93,6 +93,18 @@ def build_diagram(plant: ArmParameters, q0, v0, qd, vd=None,
     return ArmDiagram(builder.Build(), arm, source, controller, loggers)
 
 
+def _right_limit_at_updates(times, torque, update_times) -> np.ndarray:
+    """The held torque with each sample at an update instant replaced by the torque that update
+    set: Drake publishes a logger at t before it runs the discrete updates due at t, so those
+    samples would otherwise show the torque being replaced (at t = 0, the 1 N m first guess that
+    is never applied). The next sample, at most one update period later, holds the new torque."""
+    torque = torque.copy()
+    at_update = np.isin(np.round(times, 9), np.round(update_times, 9))
+    rows = np.flatnonzero(at_update[:-1])
+    torque[rows] = torque[rows + 1]
+    return torque
+
+
 def simulate(plant: ArmParameters, q0, v0, qd, duration: float, vd=None,
              disturbances: Sequence[Disturbance] = (), settings: MpcSettings | None = None,
              model: ArmParameters | None = None,
@@ -107,6 +119,9 @@ def simulate(plant: ArmParameters, q0, v0, qd, duration: float, vd=None,
     """
     if not duration > 0:
         raise ValueError(f"duration: must be > 0 s, got {duration}")
+    dt = (settings or MpcSettings()).dt
+    if not 0 < log_period <= dt:
+        raise ValueError(f"log_period: must be in (0, controller dt = {dt}] s, got {log_period}")
     handles = build_diagram(plant, np.asarray(q0, float), np.asarray(v0, float),
                             np.asarray(qd, float), vd, disturbances, settings, model,
                             log_period, solver)
@@ -152,7 +167,8 @@ def simulate(plant: ArmParameters, q0, v0, qd, duration: float, vd=None,
     return SimulationResult(
         t=logs["state"].sample_times().copy(),
         q=state[:, :n].copy(), v=state[:, n:].copy(),
-        tau=logs["tau"].data().T.copy(),
+        tau=_right_limit_at_updates(logs["tau"].sample_times(), logs["tau"].data().T,
+                                    status[:, SolverStatus.TIME]),
         force=logs["force"].data().T.copy(),
         solver_t=status[:, SolverStatus.TIME].copy(),
         solver_status=status.copy(),

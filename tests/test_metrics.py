@@ -142,7 +142,9 @@ def test_solver_statistics_of_no_updates_are_none_not_nan():
 
 def synthetic_variant():
     t = np.linspace(0.0, 1.0, 101)
-    q = np.column_stack([0.45 * (1 - t), np.zeros_like(t), np.full_like(t, 0.01)])
+    # Joint 1 ramps from 0.45 rad to rest at 0 by t = 0.6 s.
+    q = np.column_stack([np.maximum(0.45 * (1 - t / 0.6), 0.0), np.zeros_like(t),
+                         np.full_like(t, 0.01)])
     tau = np.column_stack([np.full_like(t, 66.0), np.zeros_like(t), np.ones_like(t)])
     return {
         "t": t, "q": q, "v": np.zeros_like(q), "tau": tau, "qd": np.zeros(3),
@@ -162,15 +164,19 @@ def test_variant_metrics_has_exactly_the_documented_keys_and_is_json():
     assert json.loads(text) == result
     assert result["torque_limit_fraction"] == [1.0, 0.0, 0.0]
     assert result["final_angle_error"] == pytest.approx([0.0, 0.0, 0.01])
-    assert result["settling_time"] == pytest.approx(0.96)  # 0.45 (1 - t) <= 0.02 from t = 0.956
+    # 0.45 (1 - t / 0.6) is within 0.02 rad of its rest at 0 from t = 0.5733 s.
+    assert result["settling_time"] == pytest.approx(0.58)
     assert result["solver_failures"] == 1
     assert result["wall_time_s"] == 1.5
     assert all(type(x) is float for x in result["rms_angle_error"])
 
 
-def test_variant_metrics_reports_never_settled_as_none():
+def test_variant_metrics_settling_is_to_the_final_value_and_none_if_never():
     arrays = synthetic_variant()
-    arrays["q"] = arrays["q"] + 1.0
+    arrays["q"] = arrays["q"] + 1.0  # an offset from qd does not stop a settled arm settling
+    assert metrics.variant_metrics(arrays, 0.0)["settling_time"] is not None
+    # Still swinging 0.1 rad at the end: never settled.
+    arrays["q"] = arrays["q"] + 0.1 * np.sin(40 * arrays["t"])[:, None]
     assert metrics.variant_metrics(arrays, 0.0)["settling_time"] is None
 
 
