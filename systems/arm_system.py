@@ -58,14 +58,18 @@ class RecursiveLagrangianArm(LeafSystem):
         return x[:n], x[n:]
 
     def DoCalcTimeDerivatives(self, context, derivatives):
-        q, v = self._split_state(context)
-        tau = self.actuation_port.Eval(context)
+        # Called every integrator stage: one state copy, reused in place for [v, vdot].
+        x = context.get_continuous_state_vector().CopyToVector()
+        n = len(x) // 2
         point_forces = (self.applied_force_port.Eval(context)
                         if self.applied_force_port.HasValue(context) else ())
         extra = (self.generalized_force_port.Eval(context)
                  if self.generalized_force_port.HasValue(context) else None)
-        vdot = dynamics.forward_dynamics(self.params, q, v, tau, extra, point_forces=point_forces)
-        derivatives.get_mutable_vector().SetFromVector(np.concatenate([v, vdot]))
+        vdot = dynamics.forward_dynamics(self.params, x[:n], x[n:], self.actuation_port.Eval(context),
+                                         extra, point_forces=point_forces)
+        x[:n] = x[n:]
+        x[n:] = vdot
+        derivatives.SetFromVector(x)
 
     def _calc_end_effector(self, context, output):
         q, _ = self._split_state(context)
