@@ -335,7 +335,9 @@ class ModelPredictiveController(LeafSystem):
                                                        float(desired @ (weights * desired)))
 
     def rollout_guess(self, q0, v0, torque, forces) -> np.ndarray:
-        """A consistent initial guess: the model's own Taylor rollout under a held torque."""
+        """An initial guess: the model's own Taylor rollout under a held torque, stopped at the
+        joint limits (a joint that would cross one is put on it at rest). Unstopped, 1 N m held
+        on the 0.1 kg hand over 10 steps reaches ~1e86 rad and the first solve fails."""
         layout, guess = self.layout, np.zeros(self.prog.num_vars())
         q, v = np.array(q0, float), np.array(v0, float)
         modelled = self.measured + self.known
@@ -347,6 +349,9 @@ class ModelPredictiveController(LeafSystem):
             self._put(guess, layout.v[y], v)
             self._put(guess, layout.a[y], a)
             q, v = q + self.dt * v + 0.5 * self.dt ** 2 * a, v + self.dt * a
+            stopped = (q < self.model.q_lower) | (q > self.model.q_upper)
+            q = np.clip(q, self.model.q_lower, self.model.q_upper)
+            v[stopped] = 0.0
         self._put(guess, layout.q[self.k], q)
         self._put(guess, layout.v[self.k], v)
         for torque_variables in layout.tau:
