@@ -159,6 +159,12 @@ class PreparedRun:
 def _check_out(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise ScenarioError(f"{out}: --out: exists and is not a folder, got a file")
+    # The folder and its missing parents are created only after the run; a file in the way
+    # would fail there, after every variant has been simulated.
+    existing = next((parent for parent in out.absolute().parents if parent.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise ScenarioError(f"{out}: --out: cannot make a folder inside {existing}, which is a "
+                            f"file, got {str(out)!r}")
     if out.is_dir() and any(out.iterdir()) and not (out / METRICS_FILE).is_file():
         # The folder is replaced as a whole; never replace one that is not a previous run.
         raise ScenarioError(f"{out}: --out: exists and is not a limb-mpc run folder (no "
@@ -240,6 +246,10 @@ def _metrics(prepared: PreparedRun, runs: dict) -> dict:
     for name, _ in prepared.variants:
         run = runs[name]
         entry = dict(variant_metrics(run.arrays, run.wall_time_s))
+        if run.diverged_at is not None:
+            # A run stopped as diverged never came to rest; variant_metrics would take its
+            # last samples (the blow-up) for the rest posture and could call it settled.
+            entry["settling_time"] = None
         entry["diverged_at"] = run.diverged_at
         entry["divergence_reason"] = run.divergence_reason
         entry["warnings"] = list(prepared.warnings[name])
@@ -260,7 +270,8 @@ def _write(prepared: PreparedRun, runs: dict, folder: Path, plots: bool) -> list
     header = (f"Resolved by limb-mpc: {shlex.join(command)}\n"
               f"Every value spelled out; rerun with: limb-mpc run <this folder>/{SCENARIO_FILE}")
     (folder / SCENARIO_FILE).write_text(
-        resolved_document(prepared.name, prepared.base, prepared.variants, header))
+        resolved_document(prepared.name, prepared.base, prepared.variants, header),
+        encoding="utf-8")  # read back as UTF-8 by read_scenario_file
     if not plots:
         return []
     from diagrams.plots import plot_run

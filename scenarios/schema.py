@@ -88,10 +88,17 @@ BASE_VARIANT = "base"
 THESIS_INITIAL_Q = [1.39623, -0.6108, 0.26179]
 _ARM_FIELDS = ("a", "d", "alpha", "theta_offset", "mass", "com", "inertia", "q_lower",
                "q_upper", "tau_lower", "tau_upper", "gravity", "name")
+_PER_JOINT_FIELDS = tuple(name for name in _ARM_FIELDS if name not in ("a", "gravity", "name"))
 
 
 class ScenarioError(ValueError):
-    """A bad scenario: the message is one line, ``"<file>: <key.path>: <problem>, got <value>"``."""
+    """A bad scenario: the message is one line, ``"<file>: <key.path>: <problem>, got <value>"``.
+
+    Runs of white space (a newline in a YAML key or value) are folded into one space, so the
+    message a script catches is the very line the command line prints."""
+
+    def __init__(self, message: str = ""):
+        super().__init__(" ".join(str(message).split()))
 
 
 def default_simulator_config() -> SimulatorConfig:
@@ -124,6 +131,15 @@ class ArmConfig:
         base = base if base is not None else ArmParameters.upper_limb_50th()
         changes = {name: getattr(self, name) for name in _ARM_FIELDS
                    if getattr(self, name) is not None}
+        if self.a is not None and len(self.a) != base.num_joints:
+            # The base arm's per-joint values have the wrong length: name what is missing
+            # rather than let ArmParameters report the base's values as if they were given.
+            missing = [name for name in _PER_JOINT_FIELDS if getattr(self, name) is None]
+            if missing:
+                others = f"; so must {', '.join(missing[1:])}" if missing[1:] else ""
+                raise ValueError(
+                    f"{missing[0]}: must be given for an arm of {len(self.a)} joints (the "
+                    f"length of a; the base arm has {base.num_joints}){others}, got nothing")
         return base.replace(**changes) if changes else base
 
 
@@ -184,7 +200,13 @@ class _ScenarioLoader(yaml.SafeLoader):
     def construct_mapping(self, node, deep=False):
         seen = {}
         for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue  # ``<<: *anchor``: merged by super(), explicit keys win over merged ones
             key = self.construct_object(key_node, deep=True)
+            try:
+                hash(key)
+            except TypeError:
+                continue  # super() reports the unhashable key as a YAML error with its line
             if key in seen:
                 raise yaml.constructor.ConstructorError(
                     None, None, f"duplicate key {key!r} (first given on line {seen[key] + 1})",
@@ -220,6 +242,11 @@ def _yaml_problem(error: yaml.YAMLError) -> str:
     mark = getattr(error, "problem_mark", None) or getattr(error, "context_mark", None)
     problem = getattr(error, "problem", None) or str(error)
     context = getattr(error, "context", None)
+    context_mark = getattr(error, "context_mark", None)
+    if context and context_mark is not None and mark is not None \
+            and context_mark.line != mark.line:
+        # PyYAML notices an unclosed [ or { only on a later line; say where it was opened.
+        context += f" opened on line {context_mark.line + 1}, column {context_mark.column + 1}"
     text = f"{context}: {problem}" if context and "duplicate" not in problem else problem
     where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "?"
     return f"{where}: YAML syntax error: {' '.join(text.split())}"
@@ -230,7 +257,7 @@ def read_scenario_file(path) -> dict:
     underscore are dropped, as Drake's loader does, so they can hold YAML anchors to reuse."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")  # YAML is UTF-8, whatever the locale
     except OSError as error:
         raise ScenarioError(f"{path}: cannot read the scenario file: "
                             f"{error.strerror or error}") from None
@@ -386,7 +413,8 @@ def _describe(schema) -> str:
     if typing.get_origin(schema) is list:
         (item,) = typing.get_args(schema)
         return "a list of " + _describe(item).replace("a list", "lists").replace(
-            "a number", "numbers").replace("an integer", "integers")
+            "a number", "numbers").replace("an integer", "integers").replace(
+            "a mapping", "mappings")
     return f"a mapping of {getattr(schema, '__name__', schema)} fields"
 
 
@@ -398,6 +426,11 @@ def _check_primitive(value, schema, path: str, where: str) -> None:
     # The conversions yaml_load_typed allows, minus text-to-number: a quoted "4" is a mistake.
     if schema is float:
         ok = type(value) in (int, float)
+        if type(value) is int and ok:
+            try:
+                float(value)
+            except OverflowError:
+                _fail(where, path, "must be a number of magnitude below 1.8e308", value)
     elif schema is int:
         ok = type(value) is int or (type(value) is float and value.is_integer())
     else:
@@ -484,18 +517,24 @@ def parse_variants(raw: Any, where: str) -> list[Variant]:
 
 
 def resolve(base_data: Mapping, overrides: Mapping[str, Any] | Sequence = (),
-            sets: Sequence[tuple[str, Any]] = (), where: str = "<data>") -> Scenario:
+            sets: Sequence[tuple[str, Any]] = (), where: str = "<data>",
+            sets_where: str = "--set") -> Scenario:
     """A typed :class:`Scenario` from plain data: a deep copy of ``base_data`` (without its
     ``variants``), then the variant's ``overrides`` and then the command line's ``sets`` written
-    at their key paths, checked, then loaded with ``yaml_load_typed``."""
+    at their key paths, checked, then loaded with ``yaml_load_typed``.
+
+    A key path that cannot be written (an index past a list's end) is reported as ``where``'s
+    for an override and as ``sets_where``'s for a set; any other problem of the merged mapping
+    as ``where``'s."""
     data = copy.deepcopy(dict(base_data))
     data.pop("variants", None)
     pairs = list(overrides.items()) if isinstance(overrides, Mapping) else list(overrides)
-    for path, value in [*pairs, *sets]:
-        if parse_key_path(path, where)[0] == "variants":
-            _fail(where, path, "variants cannot be overridden (choose them with --variant)",
+    for path, value, source in [*[(p, v, where) for p, v in pairs],
+                                *[(p, v, sets_where) for p, v in sets]]:
+        if parse_key_path(path, source)[0] == "variants":
+            _fail(source, path, "variants cannot be overridden (choose them with --variant)",
                   value)
-        apply_override(data, path, value, where)
+        apply_override(data, path, value, source)
     _check_data(data, Scenario, "<root>", where)
     try:
         return yaml_load_typed(schema=Scenario, data=yaml_dump(data), defaults=Scenario())
@@ -560,7 +599,8 @@ def load_scenario(path_or_name, variants: Sequence[str] | None = None,
     for variant in declared:
         if variant.name in chosen:
             scenario = resolve(data, variant.overrides, sets,
-                               where=f"{where}: variant {variant.name}")
+                               where=f"{where}: variant {variant.name}",
+                               sets_where=f"--set: variant {variant.name}")
             scenario.name = name
             resolved.append((variant.name, scenario))
     return name, data, resolved
@@ -581,6 +621,14 @@ def _positive(where: str, path: str, value: float, unit: str) -> None:
         _fail(where, path, f"must be a finite number > 0 {unit}".rstrip(), value)
 
 
+def _arm_problem(error: ValueError) -> str:
+    """ArmParameters' message with its index in key-path form: ``inertia[0, 2, 2]`` (numpy's)
+    becomes ``inertia[0][2][2]``, the path ``--set`` takes."""
+    return re.sub(r"^(\w+)\[(\d+(?:, \d+)*)\]",
+                  lambda m: m[1] + "".join(f"[{i}]" for i in m[2].split(", ")), str(error),
+                  count=1)
+
+
 def validate_scenario(s: Scenario, where: str = "<scenario>") -> list[str]:
     """Check everything a run needs before it starts and return the warnings (one-line strings
     in the error format). Raises :class:`ScenarioError` at the first error."""
@@ -588,14 +636,17 @@ def validate_scenario(s: Scenario, where: str = "<scenario>") -> list[str]:
     try:
         plant = s.plant()
     except ValueError as error:
-        raise ScenarioError(f"{where}: arm.{error}") from None
+        raise ScenarioError(f"{where}: arm.{_arm_problem(error)}") from None
     n = plant.num_joints
     model = plant
     if s.controller_arm is not None:
+        if s.controller_arm.a is not None and len(s.controller_arm.a) != n:
+            _fail(where, "controller_arm.a", f"must have the plant's {n} joints",
+                  s.controller_arm.a)
         try:
             model = s.controller_arm.to_parameters(plant)
         except ValueError as error:
-            raise ScenarioError(f"{where}: controller_arm.{error}") from None
+            raise ScenarioError(f"{where}: controller_arm.{_arm_problem(error)}") from None
         if model.num_joints != n:
             _fail(where, "controller_arm.a", f"must have the plant's {n} joints",
                   list(model.a))

@@ -54,6 +54,7 @@ __all__ = ["MpcSettings", "ModelPredictiveController", "SolverStatus"]
 TORQUE_MODES = ("constant", "per_step")
 SOLVERS = ("snopt", "ipopt")
 KNOWN_FORCE_SAMPLING = ("mean", "point")
+MAX_WINDOW_STEPS = 200
 
 
 @dataclass
@@ -89,21 +90,23 @@ class MpcSettings:
         if self.dt <= 0:
             raise ValueError(f"{where}.dt: must be > 0 s, got {self.dt}")
         if isinstance(self.window_steps, bool) or int(self.window_steps) != self.window_steps \
-                or self.window_steps < 1:
-            raise ValueError(f"{where}.window_steps: must be an integer >= 1, "
+                or not 1 <= self.window_steps <= MAX_WINDOW_STEPS:
+            # The program grows with the window (k = 20 already takes ~0.1 s a solve), so a
+            # typo such as 1e9 is refused instead of building a program that never finishes.
+            raise ValueError(f"{where}.window_steps: must be an integer in 1..{MAX_WINDOW_STEPS}, "
                              f"got {self.window_steps}")
         for name in ("w1", "w2", "w3", "initial_torque"):
             values = getattr(self, name)
             if len(values) not in (1, num_joints):
                 raise ValueError(f"{where}.{name}: must have 1 or {num_joints} entries, "
-                                 f"got {len(values)}")
+                                 f"got {len(values)}: {list(values)}")
             for j, value in enumerate(values):
                 finite(f"{name}[{j}]", value)
                 if name != "initial_torque" and value < 0:
                     raise ValueError(f"{where}.{name}[{j}]: must be >= 0, got {value}")
         if not any(value > 0 for name in ("w1", "w2", "w3") for value in getattr(self, name)):
             raise ValueError(f"{where}.w1: the weights w1, w2, w3 must not all be zero, "
-                             f"got all zero")
+                             f"got w1 = {self.w1}, w2 = {self.w2}, w3 = {self.w3}")
         for name, allowed in (("torque_mode", TORQUE_MODES), ("solver", SOLVERS),
                               ("known_force_sampling", KNOWN_FORCE_SAMPLING)):
             if getattr(self, name) not in allowed:

@@ -227,9 +227,9 @@ def test_non_finite_measurement_holds_the_torque_without_solving():
 
 @pytest.mark.parametrize("field, value, message", [
     ("dt", 0.0, r"controller.dt: must be > 0 s, got 0.0"),
-    ("window_steps", 0, r"controller.window_steps: must be an integer >= 1, got 0"),
+    ("window_steps", 0, r"controller.window_steps: must be an integer in 1..200, got 0"),
     ("w1", [-1.0], r"controller.w1\[0\]: must be >= 0, got -1.0"),
-    ("w2", [1.0, 2.0], r"controller.w2: must have 1 or 3 entries, got 2"),
+    ("w2", [1.0, 2.0], r"controller.w2: must have 1 or 3 entries, got 2: \[1.0, 2.0\]"),
     ("solver", "gurobi", r"controller.solver: must be one of snopt, ipopt, got 'gurobi'"),
     ("torque_mode", "ramp", r"controller.torque_mode: must be one of constant, per_step"),
 ])

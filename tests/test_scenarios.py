@@ -384,7 +384,7 @@ def test_duration_must_be_positive(tmp_path):
 
 def test_bad_controller_setting_reuses_mpc_settings_message(tmp_path):
     path = write_case1(tmp_path, "  window_steps: 2 ", "  window_steps: 0 ")
-    assert error_of(path) == f"{path}: controller.window_steps: must be an integer >= 1, got 0"
+    assert error_of(path) == f"{path}: controller.window_steps: must be an integer in 1..200, got 0"
 
 
 def test_bad_integration_scheme_lists_drakes_schemes(tmp_path):
