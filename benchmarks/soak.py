@@ -5,6 +5,11 @@ streak of updates that held the torque before a solve succeeded again), peak mem
 the resident memory grows run over run (a least-squares slope over the second half of the runs,
 after the caches have warmed). Writes benchmarks/results/soak.json.
 
+It does grow, about 1.3 MiB per run: in drake 1.51 a LeafSystem written in Python is never freed
+once it has declared a port (drake issues #22515 and #24162; a bare LeafSystem is freed, one with
+a single input port is not), so each run's arm, disturbance source, controller and program stay
+in memory. The command line recycles its worker processes for that reason.
+
     python benchmarks/soak.py [--runs 200] [--duration 0.5] [--seed 0]
 """
 

@@ -57,6 +57,9 @@ ARRAY_KEYS = ("t", "q", "v", "tau", "force", "solver_t", "solver_status", "qd", 
               "disturbance_links", "disturbance_distances", "link_lengths")
 
 
+WORKER_TASKS = 16
+
+
 class RunError(RuntimeError):
     """A variant's simulation failed (not bad input: a bug or a crash); the message names it."""
 
@@ -212,8 +215,12 @@ def _simulate_all(prepared: PreparedRun, jobs: int, progress) -> dict:
                 raise RunError(f"variant {name}: {type(error).__name__}: {error}") from error
             progress(len(runs), total, runs[name])
         return runs
+    # In drake 1.51, LeafSystems written in Python are never freed (drake issues #22515,
+    # #24162: ports and callbacks pin them through C++), about 1.3 MiB per simulated variant;
+    # fresh workers every few variants keep a long sweep's memory bounded.
     executor = ProcessPoolExecutor(max_workers=min(jobs, total),
-                                   mp_context=multiprocessing.get_context("spawn"))
+                                   mp_context=multiprocessing.get_context("spawn"),
+                                   max_tasks_per_child=WORKER_TASKS)
     try:
         futures = {executor.submit(_run_variant, name, data, where): name
                    for name, data in jobs_list}
