@@ -33,6 +33,7 @@ from pydrake.symbolic import Variable  # noqa: E402
 from systems import dynamics  # noqa: E402
 from systems.arm_parameters import ArmParameters  # noqa: E402
 from tests.multibody_reference import build_multibody_plant  # noqa: E402
+from common import print_table  # noqa: E402  (run as a script, benchmarks/ is on sys.path)
 
 REPEATS = 7
 RESULTS = ROOT / "benchmarks" / "results" / "dynamics.json"
@@ -148,15 +149,6 @@ def symbolic_rows() -> list[dict]:
             rows.append({"function": name, "n": n,
                          "build_ms": (time.perf_counter() - start) * 1e3})
     return rows
-
-
-def print_table(title: str, header: list[str], rows: list[list]) -> None:
-    print(f"\n{title}")
-    widths = [max(len(str(h)), *(len(str(r[i])) for r in rows)) for i, h in enumerate(header)]
-    print("  ".join(str(h).ljust(w) for h, w in zip(header, widths)))
-    print("  ".join("-" * w for w in widths))
-    for row in rows:
-        print("  ".join(str(c).ljust(w) for c, w in zip(row, widths)))
 
 
 def main() -> None:

@@ -68,6 +68,7 @@ from systems.arm_parameters import ArmParameters  # noqa: E402
 from systems.arm_system import RecursiveLagrangianArm  # noqa: E402
 from systems.disturbances import Disturbance  # noqa: E402
 from systems.mpc import ModelPredictiveController, MpcSettings, SolverStatus  # noqa: E402
+from common import print_table  # noqa: E402  (run as a script, benchmarks/ is on sys.path)
 
 LIMB = ArmParameters.upper_limb_50th()
 Q0 = np.array([1.39623, -0.6108, 0.26179])
@@ -600,15 +601,6 @@ def casadi_comparison(ca, ours_by_k: dict) -> tuple[list[dict], list[dict]]:
 
 
 # ------------------------------------------------------------------------- printing
-def print_table(title: str, header: list[str], rows: list[list]) -> None:
-    print(f"\n{title}")
-    widths = [max(len(str(h)), *(len(str(r[i])) for r in rows)) for i, h in enumerate(header)]
-    print("  ".join(str(h).ljust(w) for h, w in zip(header, widths)))
-    print("  ".join("-" * w for w in widths))
-    for row in rows:
-        print("  ".join(str(c).ljust(w) for c, w in zip(row, widths)))
-
-
 def fmt(value, digits=2) -> str:
     return "nan" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
 
