@@ -12,6 +12,7 @@ interrupted ``run`` leaves the previous output folder untouched.
 """
 
 import argparse
+import os
 import sys
 import time
 import traceback
@@ -217,6 +218,11 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader went away (`limb-mpc list | head`): not an error of ours. Point stdout at
+        # devnull so the interpreter's final flush does not raise again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except Exception as error:
         if debug:
             traceback.print_exc()

@@ -2,6 +2,8 @@
 
 import json
 import os
+import subprocess
+import sys
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
@@ -257,3 +259,13 @@ def test_animate_writes_a_gif_of_the_chosen_variant(previous_run, capsys):
 def test_help_exits_0(capsys):
     assert main(["--help"]) == 0
     assert "run" in capsys.readouterr().out
+
+
+def test_list_into_a_reader_that_has_gone_is_not_an_internal_error():
+    """`limb-mpc list | head -1`: the pipe closes before the listing is written."""
+    reader_gone = subprocess.Popen([sys.executable, "-m", "scenarios.cli", "list"],
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    reader_gone.stdout.close()
+    _, stderr = reader_gone.communicate(timeout=120)
+    assert reader_gone.returncode == 0
+    assert b"internal error" not in stderr and b"Traceback" not in stderr
