@@ -143,7 +143,7 @@ class SolverStatus:
 
 @dataclass
 class _Layout:
-    """Where each decision variable sits in the program's vector."""
+    """The program's decision variables per step (or their positions in its vector)."""
 
     q: list[np.ndarray]
     v: list[np.ndarray]
@@ -228,6 +228,10 @@ class ModelPredictiveController(LeafSystem):
         forces = [[prog.NewContinuousVariables(3, f"F{p}_{y}") for y in range(k)]
                   for p in range(len(modelled))]
         self.layout = _Layout(q, v, a, tau, forces)
+        # The same layout as positions in the decision vector, for the per-update guesses.
+        where = prog.FindDecisionVariableIndices
+        self._at = _Layout([where(x) for x in q], [where(x) for x in v], [where(x) for x in a],
+                           [where(x) for x in tau], [[where(f) for f in per] for per in forces])
 
         # The measured state and the modelled forces enter as fixed bounds, updated each step.
         self._initial_q = prog.AddBoundingBoxConstraint(np.zeros(n), np.zeros(n), q[0])
@@ -341,44 +345,38 @@ class ModelPredictiveController(LeafSystem):
         """An initial guess: the model's own Taylor rollout under a held torque, stopped at the
         joint limits (a joint that would cross one is put on it at rest). Unstopped, 1 N m held
         on the 0.1 kg hand over 10 steps reaches ~1e86 rad and the first solve fails."""
-        layout, guess = self.layout, np.zeros(self.prog.num_vars())
+        at, guess = self._at, np.zeros(self.prog.num_vars())
         q, v = np.array(q0, float), np.array(v0, float)
         modelled = self.measured + self.known
         for y in range(self.k):
             point_forces = [dynamics.PointForce(d.link, d.distance, forces[p, y])
                             for p, d in enumerate(modelled)]
             a = dynamics.forward_dynamics(self.model, q, v, torque, point_forces=point_forces)
-            self._put(guess, layout.q[y], q)
-            self._put(guess, layout.v[y], v)
-            self._put(guess, layout.a[y], a)
+            guess[at.q[y]], guess[at.v[y]], guess[at.a[y]] = q, v, a
             q, v = q + self.dt * v + 0.5 * self.dt ** 2 * a, v + self.dt * a
             stopped = (q < self.model.q_lower) | (q > self.model.q_upper)
             q = np.clip(q, self.model.q_lower, self.model.q_upper)
             v[stopped] = 0.0
-        self._put(guess, layout.q[self.k], q)
-        self._put(guess, layout.v[self.k], v)
-        for torque_variables in layout.tau:
-            self._put(guess, torque_variables, torque)
-        for p, per_step in enumerate(layout.forces):
-            for y, variables in enumerate(per_step):
-                self._put(guess, variables, forces[p, y])
+        guess[at.q[self.k]], guess[at.v[self.k]] = q, v
+        for torque_indices in at.tau:
+            guess[torque_indices] = torque
+        self._put_forces(guess, forces)
         return guess
 
-    def _put(self, guess, variables, values) -> None:
-        guess[self.prog.FindDecisionVariableIndices(variables)] = values
+    def _put_forces(self, guess, forces) -> None:
+        for p, per_step in enumerate(self._at.forces):
+            for y, indices in enumerate(per_step):
+                guess[indices] = forces[p, y]
 
     def _shifted(self, solution: np.ndarray, q0, v0, forces) -> np.ndarray:
         """The last solution moved one step earlier (the receding horizon's warm start)."""
-        layout = self.layout
+        at = self._at
         guess = solution.copy()
-        index = self.prog.FindDecisionVariableIndices
-        for series in (layout.q, layout.v, layout.a, layout.tau):
+        for series in (at.q, at.v, at.a, at.tau):
             for y in range(len(series) - 1):
-                guess[index(series[y])] = solution[index(series[y + 1])]
-        guess[index(layout.q[0])], guess[index(layout.v[0])] = q0, v0
-        for p, per_step in enumerate(layout.forces):
-            for y, variables in enumerate(per_step):
-                guess[index(variables)] = forces[p, y]
+                guess[series[y]] = solution[series[y + 1]]
+        guess[at.q[0]], guess[at.v[0]] = q0, v0
+        self._put_forces(guess, forces)
         return guess
 
     def _update(self, context, discrete_state) -> None:
@@ -425,7 +423,7 @@ class ModelPredictiveController(LeafSystem):
             code = _solver_code(result)
             solution = result.GetSolution() if result.is_success() else np.zeros(0)
             if len(solution) == self.prog.num_vars() and np.all(np.isfinite(solution)):
-                torque = solution[self.prog.FindDecisionVariableIndices(self.layout.tau[0])]
+                torque = solution[self._at.tau[0]]
                 torque = np.clip(torque, model.tau_lower, model.tau_upper)
                 status[:] = (1, solve_time, result.get_optimal_cost(), np.nan, attempt, code,
                              failures, context.get_time())
