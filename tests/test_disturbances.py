@@ -116,44 +116,31 @@ def test_negative_sinusoid_half_wave_points_against_the_direction():
 
 # --- the step mean ------------------------------------------------------------------------------
 
+@st.composite
+def random_disturbances(draw):
+    """Constant or sinusoidal pushes with random magnitude, frequency, phase, direction, window."""
+    start = draw(st.floats(0.0, 2.0))
+    return Disturbance(
+        profile=draw(st.sampled_from(["constant", "sinusoidal"])),
+        magnitude=draw(st.floats(0.0, 20.0)), frequency_hz=draw(st.floats(0.0, 12.0)),
+        phase=draw(st.floats(-math.pi, math.pi)), direction_deg=draw(st.floats(-180.0, 180.0)),
+        start=start, end=start + draw(st.floats(0.0, 1.5)))
+
+
 @settings(max_examples=20, deadline=None)
-@given(
-    profile=st.sampled_from(["constant", "sinusoidal"]),
-    magnitude=st.floats(0.0, 20.0),
-    frequency_hz=st.floats(0.0, 12.0),
-    phase=st.floats(-math.pi, math.pi),
-    direction_deg=st.floats(-180.0, 180.0),
-    start=st.floats(0.0, 2.0),
-    duration=st.floats(0.0, 1.5),
-)
-def test_sampled_force_oracle_agrees_with_force_vector(profile, magnitude, frequency_hz, phase,
-                                                       direction_deg, start, duration):
-    d = Disturbance(profile=profile, magnitude=magnitude, frequency_hz=frequency_hz, phase=phase,
-                    direction_deg=direction_deg, start=start, end=start + duration)
+@given(d=random_disturbances())
+def test_sampled_force_oracle_agrees_with_force_vector(d):
     times = np.concatenate([np.linspace(0.0, 4.0, 801), [d.start, d.end]])
     expected = np.array([force_vector(d, t) for t in times])
     np.testing.assert_allclose(sampled_forces(d, times), expected, rtol=0, atol=1e-12)
 
 
 @settings(max_examples=40, deadline=None)
-@given(
-    profile=st.sampled_from(["constant", "sinusoidal"]),
-    magnitude=st.floats(0.0, 20.0),
-    frequency_hz=st.floats(0.0, 12.0),
-    phase=st.floats(-math.pi, math.pi),
-    direction_deg=st.floats(-180.0, 180.0),
-    start=st.floats(0.0, 2.0),
-    duration=st.floats(0.0, 1.5),
-    t0=st.floats(0.0, 3.0),
-    width=st.floats(1e-3, 1.5),
-)
-def test_mean_force_matches_fine_quadrature(profile, magnitude, frequency_hz, phase,
-                                            direction_deg, start, duration, t0, width):
-    d = Disturbance(profile=profile, magnitude=magnitude, frequency_hz=frequency_hz, phase=phase,
-                    direction_deg=direction_deg, start=start, end=start + duration)
+@given(d=random_disturbances(), t0=st.floats(0.0, 3.0), width=st.floats(1e-3, 1.5))
+def test_mean_force_matches_fine_quadrature(d, t0, width):
     t1 = t0 + width
     # The trapezoid misses at most one grid spacing of force at each window edge.
-    tolerance = 3 * magnitude / 1e5 + 1e-12
+    tolerance = 3 * d.magnitude / 1e5 + 1e-12
     np.testing.assert_allclose(mean_force_vector(d, t0, t1), quadrature_mean(d, t0, t1),
                                rtol=0, atol=tolerance)
 
