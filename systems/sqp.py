@@ -41,9 +41,10 @@ QP's optimality conditions at d = 0 are the problem's.)
 Infeasible limits. Linearised far from the equality (a poor first guess), the QP's limits may
 admit no step although the problem's do: the iterate is then moved to the nearest point that
 satisfies the equality (steps of the QP without the limits and without the cost's gradient)
-and linearised again. A QP infeasible at a point that satisfies the equality ends the solve
-with ``INFEASIBLE`` (the controller then relaxes its angle limits, as it does when SNOPT
-reports its constraints infeasible).
+and linearised again (if that stalls, the solve ends with ``RESTORATION_FAILED``, a failed
+attempt, not a verdict on the limits). A QP infeasible at a point that satisfies the equality
+ends the solve with ``INFEASIBLE`` (the controller then relaxes its angle limits, as it does
+when SNOPT reports its constraints infeasible).
 
 The QP solvers (``QP_SOLVERS``): DAQP (Arnstrom, Bemporad and Axehill 2022, a dual active-set
 method made for MPC), quadprog (Goldfarb and Idnani 1983, dense dual active set) and Drake's
@@ -74,8 +75,9 @@ class SqpStatus:
     LINE_SEARCH_FAILED = 4  # no step along d lowered the merit function
     QP_FAILED = 5         # the QP solver failed for another reason (numerics)
     NOT_FINITE = 6        # the residual or its Jacobian was not finite
+    RESTORATION_FAILED = 7  # no point that satisfies the equality was reached from the guess
     NAMES = {1: "converged", 2: "infeasible", 3: "iteration limit", 4: "line search failed",
-             5: "QP failed", 6: "not finite"}
+             5: "QP failed", 6: "not finite", 7: "restoration failed"}
 
 
 @dataclass
@@ -288,7 +290,9 @@ def solve(problem: SqpProblem, x0: np.ndarray, qp: QpSolver, tolerance: float = 
             # relaxes them).
             restored = _restore(problem, condensing, x, H, g, r, J, qp, tolerance)
             if restored is None:
-                return finish(SqpStatus.INFEASIBLE)
+                # No evidence that the limits cannot be kept, only that this guess is too far
+                # from the equality: a failed attempt, which the controller's restarts follow.
+                return finish(SqpStatus.RESTORATION_FAILED)
             x, r, J = restored
             mu, multipliers = 0.0, None
             cost, outside = problem.cost(x), problem.linear_violation(x)

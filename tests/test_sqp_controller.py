@@ -13,6 +13,8 @@ from limb_mpc.systems import dynamics, sqp
 from limb_mpc.systems.arm_parameters import ArmParameters
 from limb_mpc.systems.disturbances import Disturbance
 from limb_mpc.systems.mpc import ModelPredictiveController
+from limb_mpc.systems.joint_stops import JointStopsConfig
+from limb_mpc.systems.mpc_policy import solve_with_retries
 from limb_mpc.systems.mpc_problem import MpcProblem
 from limb_mpc.systems.mpc_settings import MpcSettings
 from limb_mpc.systems.mpc_status import Attempt, SolverStatus
@@ -112,6 +114,29 @@ def test_an_infeasible_window_is_relaxed_as_ipopt_and_snopt_relax_it():
     assert_same_closed_loop(ours, closed_loop("thesis", 2, "ipopt", 0.3, None, q0=q0, v0=v0))
     assert_same_closed_loop(ours, closed_loop("thesis", 2, "snopt", 0.3, None, q0=q0, v0=v0,
                                               reference_tolerance=1e-8))
+
+
+def test_a_guess_too_far_from_the_dynamics_is_a_failed_attempt_not_infeasible_limits():
+    """spatial7_push's first update, with the body's joint stops in the model: the rollout of
+    1 N m at every joint carries the wrist a rad past its stop, where the stop's moment is so
+    stiff that no point satisfying the dynamics is reached from that guess. IPOPT fails there
+    too (its iteration limit) and solves from the gravity-holding restart; so must the SQP,
+    rather than call the limits infeasible and relax them."""
+    arm = ArmParameters.spatial_arm_7dof()
+    stops = JointStopsConfig().resolve(arm)
+    outcomes = {}
+    for solver in ("sqp", "ipopt"):
+        problem = MpcProblem(arm, MpcSettings(window_steps=5, solver=solver,
+                                              tolerance=1e-6 if solver == "sqp" else 1e-10),
+                             joint_stops=stops)
+        problem.load(SPATIAL_Q0, np.zeros(7), SPATIAL_QD, np.zeros(7), problem.modelled_forces(0))
+        initial = np.clip(np.ones(7), arm.tau_lower, arm.tau_upper)
+        first = problem.solve(problem.rollout_guess(initial))
+        assert not first.success and not first.infeasible
+        outcomes[solver] = solve_with_retries(problem, problem.rollout_guess(initial), initial,
+                                              relax=True)
+    assert outcomes["sqp"].attempt == outcomes["ipopt"].attempt == Attempt.GRAVITY_RESTART
+    np.testing.assert_allclose(outcomes["sqp"].torque, outcomes["ipopt"].torque, atol=1e-6)
 
 
 def test_at_a_long_window_the_same_updates_are_relaxed():
