@@ -186,7 +186,8 @@ class MpcProblem:
                       else sqp.ProgramSolver(self.prog, self.residual, curvature=self.curvature,
                                              dependent=np.concatenate(self.layout.a),
                                              tolerance=settings.tolerance,
-                                             max_iterations=settings.max_iterations))
+                                             max_iterations=settings.max_iterations,
+                                             consistent=self.consistent))
         self._solver = solver
         self.solver_options = self._solver_options()
 
@@ -412,6 +413,19 @@ class MpcProblem:
         jacobian = self._jacobian_template.copy()
         jacobian[:, :k * n] = chained.reshape(k * n, k * n)
         return r, jacobian
+
+    def consistent(self, x) -> np.ndarray:
+        """The decision vector with ``x``'s torques whose accelerations satisfy the dynamics at
+        the loaded update: the model's rollout of those torques from the measured state, step
+        by step (r_y is linear in a_y once the earlier steps fix q_y and v_y, so one solve with
+        its block dr_y/da_y = M(q_y) zeroes it to round-off), k residual evaluations."""
+        x = np.array(x, dtype=float)
+        n = self.n
+        for y in range(self.k):
+            r, jacobian = self._residual(x, True)
+            rows = slice(y * n, (y + 1) * n)
+            x[rows] -= np.linalg.solve(jacobian[rows, rows], r[rows])
+        return x
 
     def residual(self, x) -> tuple[np.ndarray, np.ndarray]:
         """The dynamics residual (k n,) at the decision vector ``x`` of the loaded update and

@@ -41,10 +41,12 @@ QP's optimality conditions at d = 0 are the problem's.)
 Infeasible limits. Linearised far from the equality (a poor first guess), the QP's limits may
 admit no step although the problem's do: the iterate is then moved to the nearest point that
 satisfies the equality (steps of the QP without the limits and without the cost's gradient)
-and linearised again (if that stalls, the solve ends with ``RESTORATION_FAILED``, a failed
-attempt, not a verdict on the limits). A QP infeasible at a point that satisfies the equality
-ends the solve with ``INFEASIBLE`` (the controller then relaxes its angle limits, as it does
-when SNOPT reports its constraints infeasible).
+and linearised again; if that stalls, or the QP's limits admit no step there either, the
+iterate moves once to the problem's ``consistent`` point of the guess (its free variables kept),
+where there is one. If every move stalls, the solve ends with ``RESTORATION_FAILED``, a failed
+attempt, not a verdict on the limits. A QP infeasible at a point that satisfies the equality,
+with no move left, ends the solve with ``INFEASIBLE`` (the controller then relaxes its angle
+limits, as it does when SNOPT reports its constraints infeasible).
 
 The QP solvers (``QP_SOLVERS``): DAQP (Arnstrom, Bemporad and Axehill 2022, a dual active-set
 method made for MPC), quadprog (Goldfarb and Idnani 1983, dense dual active set) and Drake's
@@ -88,6 +90,8 @@ class SqpProblem:
     lambda^T r at x, added to H in the QP once the equality's multipliers lambda are known (an
     exact-Hessian SQP, quadratically convergent), else the iteration is Gauss-Newton (linear
     convergence at the rate the equality's curvature times its multipliers sets).
+    ``consistent(x)``, if given, is the point with x's free variables where the equality holds
+    (for the controller, the rollout of x's torques from the measured state).
     ``lo``, ``hi``, ``lb``, ``ub`` may hold infinities."""
 
     hessian: np.ndarray
@@ -101,6 +105,7 @@ class SqpProblem:
     constant: float = 0.0
     dependent: np.ndarray | None = None
     curvature: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+    consistent: Callable[[np.ndarray], np.ndarray] | None = None
     _stacked: tuple | None = field(default=None, repr=False, compare=False)
 
     def cost(self, x: np.ndarray) -> float:
@@ -264,6 +269,7 @@ def solve(problem: SqpProblem, x0: np.ndarray, qp: QpSolver, tolerance: float = 
     r, J = problem.residual(x)
     mu, multipliers = 0.0, None
     iterations = 0
+    unrestored, fallback_left = None, problem.consistent is not None
     cost, outside = problem.cost(x), problem.linear_violation(x)  # at x, kept from the trial
 
     def finish(status):
@@ -283,13 +289,22 @@ def solve(problem: SqpProblem, x0: np.ndarray, qp: QpSolver, tolerance: float = 
             # The Lagrangian's Hessian is not convex on the QP's feasible set: the cost's alone.
             B = H
             d, qp_status, multipliers = _step(problem, condensing, x, B, gradient, r, J, qp)
-        if d is None and qp_status == "infeasible" and _max_abs(r) > tolerance:
+        if d is None and qp_status == "infeasible":
             # Linearised far from the equality (a poor first guess), the limits may look
             # infeasible when they are not: move to the nearest point that satisfies the
-            # equality, then linearise again. Infeasible there, they are (the controller then
-            # relaxes them).
-            restored = _restore(problem, condensing, x, H, g, r, J, qp, tolerance)
+            # equality, then linearise again. If that stalls, or the limits look infeasible
+            # there too, move once to the point with the guess's own free variables
+            # (``consistent``). Infeasible there, they are (the controller then relaxes them).
+            restored = None
+            if _max_abs(r) > tolerance:
+                unrestored = x if unrestored is None else unrestored
+                restored = _restore(problem, condensing, x, H, g, r, J, qp, tolerance)
+            if restored is None and unrestored is not None and fallback_left:
+                fallback_left = False
+                restored = _consistent(problem, unrestored, tolerance)
             if restored is None:
+                if _max_abs(r) <= tolerance:
+                    return finish(SqpStatus.INFEASIBLE)
                 # No evidence that the limits cannot be kept, only that this guess is too far
                 # from the equality: a failed attempt, which the controller's restarts follow.
                 return finish(SqpStatus.RESTORATION_FAILED)
@@ -356,6 +371,16 @@ def _restore(problem: SqpProblem, condensing, x, H, g, r, J, qp: QpSolver, toler
         x, r, J = trial, r_trial, J_trial
         if _max_abs(r) <= tolerance:
             return x, r, J
+    return None
+
+
+def _consistent(problem: SqpProblem, x, tolerance: float):
+    """The problem's ``consistent`` point of ``x`` as ``(x, r, J)``, or None if the equality
+    does not hold there (to ``tolerance``) or is not finite."""
+    x = problem.consistent(x)
+    r, J = problem.residual(x)
+    if np.isfinite(r).all() and np.isfinite(J).all() and _max_abs(r) <= tolerance:
+        return x, r, J
     return None
 
 
@@ -477,8 +502,8 @@ class ProgramSolver:
     """
 
     def __init__(self, prog, residual, dependent=None, curvature=None, qp: str = "daqp",
-                 tolerance: float = 1e-8, max_iterations: int = 50):
-        self.residual, self.curvature = residual, curvature
+                 tolerance: float = 1e-8, max_iterations: int = 50, consistent=None):
+        self.residual, self.curvature, self.consistent = residual, curvature, consistent
         self.dependent = None if dependent is None else np.asarray(dependent)
         self.qp = qp_solver(qp)
         self.tolerance, self.max_iterations = float(tolerance), int(max_iterations)
@@ -505,7 +530,7 @@ class ProgramSolver:
         hi = np.concatenate([b.upper_bound() for b in bounds]) if bounds else np.zeros(0)
         return SqpProblem(hessian=H, gradient=g, constant=constant, residual=self.residual,
                           limits=A, lo=lo, hi=hi, lb=lb, ub=ub, dependent=self.dependent,
-                          curvature=self.curvature)
+                          curvature=self.curvature, consistent=self.consistent)
 
     def _read_fixed(self, prog):
         size = prog.num_vars()

@@ -7,13 +7,14 @@ at the large windows, where SNOPT at 1e-10 takes seconds an update on the 7-join
 import numpy as np
 import pytest
 
+from limb_mpc.diagrams.runner import prepare_run, simulate_scenario
 from limb_mpc.diagrams.simulation import simulate
 from limb_mpc.scenarios.schema import THESIS_INITIAL_Q
 from limb_mpc.systems import dynamics, sqp
 from limb_mpc.systems.arm_parameters import ArmParameters
 from limb_mpc.systems.disturbances import Disturbance
 from limb_mpc.systems.mpc import ModelPredictiveController
-from limb_mpc.systems.joint_stops import JointStopsConfig
+from limb_mpc.systems.joint_stops import JointStopsConfig, passive_moment
 from limb_mpc.systems.mpc_policy import solve_with_retries
 from limb_mpc.systems.mpc_problem import MpcProblem
 from limb_mpc.systems.mpc_settings import MpcSettings
@@ -139,6 +140,24 @@ def test_a_guess_too_far_from_the_dynamics_is_a_failed_attempt_not_infeasible_li
     np.testing.assert_allclose(outcomes["sqp"].torque, outcomes["ipopt"].torque, atol=1e-6)
 
 
+def test_spatial7_push_with_joint_stops_is_snopts_closed_loop():
+    """The bundled 7-joint reach with the body's joint stops and the forearm push, to half way
+    through the push. Where the shifted warm start's nearest consistent point finds the limits
+    infeasible (from 1.3 s), the SQP tries the rollout of the guess's own torques and keeps them,
+    as SNOPT does; without that second move it relaxes them and the loop leaves SNOPT's."""
+    arrays = {}
+    for solver, tolerance in (("sqp", 1e-6), ("snopt", REFERENCE_TOLERANCE)):
+        prepared = prepare_run("spatial7_push", variants=["unknown"], sets=[
+            ("duration", 1.5), ("controller.solver", solver), ("controller.tolerance", tolerance)])
+        (_, scenario), = prepared.variants
+        arrays[solver] = simulate_scenario(scenario, "unknown").arrays
+    assert np.max(np.abs(arrays["sqp"]["q"] - arrays["snopt"]["q"])) < AGREEMENT_RAD
+    status = {solver: a["solver_status"] for solver, a in arrays.items()}
+    assert np.all(status["sqp"][:, SolverStatus.SUCCESS] == 1)
+    np.testing.assert_array_equal(status["sqp"][:, SolverStatus.ATTEMPT] == Attempt.RELAXED,
+                                  status["snopt"][:, SolverStatus.ATTEMPT] == Attempt.RELAXED)
+
+
 def test_at_a_long_window_the_same_updates_are_relaxed():
     """The same start at k = 10: every update of the first 0.3 s is infeasible for all three
     solvers. The relaxed problem (the limits gone, the joint still spinning) has more than one
@@ -168,6 +187,32 @@ def test_per_step_torques_agree_with_snopt(limb, q0):
         assert controller.solver_status_port.Eval(context)[SolverStatus.SUCCESS] == 1
         torques.append(controller.actuation_port.Eval(context).copy())
     np.testing.assert_allclose(torques[0], torques[1], atol=1e-6)
+
+
+def test_the_consistent_point_is_the_models_rollout_of_the_torques():
+    """MpcProblem.consistent (the SQP's restoration) against the model's forward dynamics
+    stepped by the Taylor steps under the same held torque, on the 7-joint arm past a stop."""
+    arm = ArmParameters.spatial_arm_7dof()
+    stops = JointStopsConfig().resolve(arm)
+    # Two steps: the stiff stop on the light hand makes longer Taylor rollouts grow without
+    # bound, where the two sides' round-off parts them.
+    problem = MpcProblem(arm, MpcSettings(window_steps=2, solver="sqp"), joint_stops=stops)
+    q, v = SPATIAL_Q0.copy(), np.linspace(-0.3, 0.3, 7)
+    q[5] = arm.q_upper[5] + 0.03  # the wrist past its stop, the moment of the stop acting
+    problem.load(q, v, SPATIAL_QD, np.zeros(7), problem.modelled_forces(0))
+    torque = np.clip(dynamics.gravity(arm, q) + np.linspace(-0.05, 0.05, 7), arm.tau_lower,
+                     arm.tau_upper)
+    guess = np.zeros(problem.prog.num_vars())
+    guess[problem.layout.tau[0]] = torque
+    x = problem.consistent(guess)
+    np.testing.assert_array_equal(x[problem.layout.tau[0]], torque)
+    dt = problem.dt
+    for y in range(problem.k):
+        a = dynamics.forward_dynamics(arm, q, v, torque,
+                                      generalized_force=passive_moment(stops, q, v))
+        np.testing.assert_allclose(x[problem.layout.a[y]], a, rtol=1e-9, atol=1e-9)
+        q, v = q + dt * v + 0.5 * dt * dt * a, v + dt * a
+    assert np.max(np.abs(problem.residual(x)[0])) < 1e-9
 
 
 @pytest.mark.parametrize("route", ["curvature kernel", "differences of the jacobian"])
