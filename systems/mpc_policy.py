@@ -6,7 +6,11 @@ first update the rollout under the initial torque); a restart from the rollout u
 that holds the model against gravity; a restart from the rollout under zero torque; and, with
 ``infeasible_limits="relax"``, the warm start once more without the joint-angle limits (a joint
 moving too fast to stop inside the window makes them infeasible whatever the guess). A solver
-that reports the limits infeasible skips the remaining restarts and goes to the relaxed solve.
+that reports the limits infeasible skips the remaining restarts and goes to the relaxed solve;
+one whose verdict rests on the linearisation at its guess (the SQP's,
+``problem.infeasible_whatever_the_guess`` False) is heard only from the second guess on: an
+infeasible warm start goes on to the gravity restart (on reach_sequence at 2.6 s the SQP's warm
+start finds the limits infeasible where its restart and SNOPT keep them).
 When nothing solves, the update holds the torque it is given (the last good one). Every update
 is recorded as one row of :class:`~limb_mpc.systems.mpc_status.SolverStatus` columns.
 
@@ -30,6 +34,9 @@ __all__ = ["UpdateOutcome", "solve_with_retries"]
 
 
 class RetriedProblem(Protocol):
+    # Optional (True where absent): whether an infeasible verdict holds whatever the guess.
+    # infeasible_whatever_the_guess: bool
+
     def solve(self, guess: np.ndarray, relax_limits: bool = False) -> "SolveOutcome": ...
     def rollout_guess(self, torque) -> np.ndarray: ...
     def gravity_torque(self) -> np.ndarray: ...
@@ -70,6 +77,8 @@ def solve_with_retries(problem: RetriedProblem, warm_guess: np.ndarray, held_tor
     restarts = [(Attempt.GRAVITY_RESTART, lambda: problem.rollout_guess(problem.gravity_torque())),
                 (Attempt.ZERO_RESTART, lambda: problem.rollout_guess(np.zeros(len(held_torque))))]
     attempts = [(Attempt.WARM_START, lambda: warm_guess)] + restarts
+    # An SQP's verdict is heard out from a second guess (the module docstring).
+    first_verdict_holds = getattr(problem, "infeasible_whatever_the_guess", True)
     solve_time, failures, code = 0.0, 0, math.nan
     while attempts:
         attempt, make_guess = attempts.pop(0)
@@ -82,7 +91,8 @@ def solve_with_retries(problem: RetriedProblem, warm_guess: np.ndarray, held_tor
                                  outcome.objective, outcome.iterations, code, solve_time,
                                  failures)
         failures += 1
-        if relax and attempt != Attempt.RELAXED and (outcome.infeasible or not attempts):
+        verdict = outcome.infeasible and (first_verdict_holds or attempt != Attempt.WARM_START)
+        if relax and attempt != Attempt.RELAXED and (verdict or not attempts):
             # Another first guess cannot make the limits feasible: relax them now.
             attempts = [(Attempt.RELAXED, lambda: warm_guess)]
     return UpdateOutcome(False, held_torque, None, Attempt.HELD, math.nan, math.nan, code,

@@ -190,6 +190,10 @@ class MpcProblem:
                                              consistent=self.consistent))
         self._solver = solver
         self.solver_options = self._solver_options()
+        # The SQP's verdict that the limits are infeasible is the linearisation's at its guess
+        # (systems.sqp), SNOPT's and IPOPT's their own infeasibility phases': the retry policy
+        # (systems.mpc_policy) hears the SQP out from a second guess before relaxing.
+        self.infeasible_whatever_the_guess = settings.solver != "sqp"
 
     # ----------------------------------------------------------------------------- program
     def _build_program(self) -> None:

@@ -339,8 +339,9 @@ class _ScriptedProblem:
     """A fake problem for the retry policy: each solve returns the next scripted outcome
     ("ok", "fail" or "infeasible") and records the guess and whether the limits were relaxed."""
 
-    def __init__(self, script):
+    def __init__(self, script, infeasible_whatever_the_guess=True):
         self.script, self.calls = list(script), []
+        self.infeasible_whatever_the_guess = infeasible_whatever_the_guess
 
     def rollout_guess(self, torque):
         return np.array([10.0 + float(np.sum(torque))])
@@ -380,7 +381,26 @@ HELD_TORQUE = np.array([9.0, 9.0])
     (["infeasible", "infeasible"], True, [(WARM, False), (WARM, True)], Attempt.HELD, 2),
 ])
 def test_retry_policy_tries_the_attempts_in_order(script, relax, calls, attempt, failures):
-    problem = _ScriptedProblem(script)
+    check_policy(_ScriptedProblem(script), script, relax, calls, attempt, failures)
+
+
+@pytest.mark.parametrize("script, calls, attempt, failures", [
+    # The SQP's infeasible warm start is a failed attempt: the gravity restart may keep them.
+    (["infeasible", "ok"], [(WARM, False), (GRAVITY, False)], Attempt.GRAVITY_RESTART, 1),
+    (["infeasible", "infeasible", "ok"], [(WARM, False), (GRAVITY, False), (WARM, True)],
+     Attempt.RELAXED, 2),
+    (["fail", "infeasible", "ok"], [(WARM, False), (GRAVITY, False), (WARM, True)],
+     Attempt.RELAXED, 2),
+    (["infeasible", "fail", "fail", "ok"],
+     [(WARM, False), (GRAVITY, False), (ZERO, False), (WARM, True)], Attempt.RELAXED, 3),
+])
+def test_an_sqp_verdict_of_infeasible_limits_is_heard_from_the_second_guess(script, calls,
+                                                                             attempt, failures):
+    check_policy(_ScriptedProblem(script, infeasible_whatever_the_guess=False), script, True,
+                 calls, attempt, failures)
+
+
+def check_policy(problem, script, relax, calls, attempt, failures):
     outcome = solve_with_retries(problem, np.array([WARM]), HELD_TORQUE, relax)
     assert problem.calls == calls
     assert outcome.attempt == attempt and outcome.failures == failures

@@ -111,7 +111,8 @@ def test_an_infeasible_window_is_relaxed_as_ipopt_and_snopt_relax_it():
     ours = closed_loop("thesis", 2, "sqp", 0.3, None, q0=q0, v0=v0)
     status = ours.solver_status
     assert status[0, SolverStatus.ATTEMPT] == Attempt.RELAXED
-    assert status[0, SolverStatus.FAILURES] == 1
+    # The warm start's verdict and the gravity restart's (systems.mpc_policy).
+    assert status[0, SolverStatus.FAILURES] == 2
     assert_same_closed_loop(ours, closed_loop("thesis", 2, "ipopt", 0.3, None, q0=q0, v0=v0))
     assert_same_closed_loop(ours, closed_loop("thesis", 2, "snopt", 0.3, None, q0=q0, v0=v0,
                                               reference_tolerance=1e-8))
@@ -140,17 +141,24 @@ def test_a_guess_too_far_from_the_dynamics_is_a_failed_attempt_not_infeasible_li
     np.testing.assert_allclose(outcomes["sqp"].torque, outcomes["ipopt"].torque, atol=1e-6)
 
 
-def test_spatial7_push_with_joint_stops_is_snopts_closed_loop():
-    """The bundled 7-joint reach with the body's joint stops and the forearm push, to half way
-    through the push. Where the shifted warm start's nearest consistent point finds the limits
-    infeasible (from 1.3 s), the SQP tries the rollout of the guess's own torques and keeps them,
-    as SNOPT does; without that second move it relaxes them and the loop leaves SNOPT's."""
+@pytest.mark.parametrize("name, variant, duration", [
+    # The body's joint stops in the model, the forearm push, to half way through it. Where the
+    # shifted warm start's nearest consistent point finds the limits infeasible (from 1.3 s),
+    # the SQP tries the rollout of the guess's own torques and keeps them, as SNOPT does;
+    # without that second move it relaxes them and the loop leaves SNOPT's by 0.08 rad.
+    ("spatial7_push", "unknown", 1.5),
+    # At 2.6 s the warm start's linearisation finds the limits infeasible where the gravity
+    # restart and SNOPT keep them: relaxed on that one verdict, the loop ends 0.87 rad away.
+    ("reach_sequence", "unknown", 2.8),
+])
+def test_bundled_closed_loops_where_the_warm_start_misjudges_the_limits(name, variant, duration):
     arrays = {}
     for solver, tolerance in (("sqp", 1e-6), ("snopt", REFERENCE_TOLERANCE)):
-        prepared = prepare_run("spatial7_push", variants=["unknown"], sets=[
-            ("duration", 1.5), ("controller.solver", solver), ("controller.tolerance", tolerance)])
+        prepared = prepare_run(name, variants=[variant], sets=[
+            ("duration", duration), ("controller.solver", solver),
+            ("controller.tolerance", tolerance)])
         (_, scenario), = prepared.variants
-        arrays[solver] = simulate_scenario(scenario, "unknown").arrays
+        arrays[solver] = simulate_scenario(scenario, variant).arrays
     assert np.max(np.abs(arrays["sqp"]["q"] - arrays["snopt"]["q"])) < AGREEMENT_RAD
     status = {solver: a["solver_status"] for solver, a in arrays.items()}
     assert np.all(status["sqp"][:, SolverStatus.SUCCESS] == 1)
