@@ -161,8 +161,20 @@ def _set_range_with_limits(ax, data_low, data_high, limit_low, limit_high, unit)
         ax.axhline(limit, **_LIMIT_LINE)
     if off_scale:
         ax.set_title(f"limit{'s' if len(off_scale) > 1 else ''} {', '.join(off_scale)} {unit} "
-                     "off scale", loc="right", fontsize=8, color=_LIMIT_LINE["color"])
+                     "off scale", loc="right", fontsize=8, color=_LIMIT_LINE["color"],
+                     **_title_height(ax))
     return bool(drawn)
+
+
+def _title_height(ax) -> dict:
+    """``set_title``'s ``y``: 1.0 (the top of the axes, where Matplotlib's automatic placement
+    puts a title on axes like these) unless the y axis will show an offset text ("1e-5",
+    "+2.18e-1" above it), which the automatic placement lifts the title clear of. Placing it
+    saves measuring every tick label of the axes and its insets again at drawing time, a sixth
+    of a figure's time. Call it with the axes' y range set."""
+    formatter = ax.yaxis.get_major_formatter()
+    formatter.set_locs(ax.yaxis.get_majorticklocs())
+    return {} if formatter.get_offset() else {"y": 1.0}
 
 
 def joint_grid(num_joints: int) -> tuple[int, int]:
@@ -270,7 +282,8 @@ def _add_detail_inset(ax, curves, detail_from: float, windows, limits, step: boo
     inset.set_ylim(low - margin, high + margin)
     inset.tick_params(labelsize=7)
     inset.grid(True, alpha=0.3)
-    inset.set_title(f"detail from {detail_from:g} s", fontsize=7, loc="left", pad=2)
+    inset.set_title(f"detail from {detail_from:g} s", fontsize=7, loc="left", pad=2,
+                    **_title_height(inset))
     ax.indicate_inset_zoom(inset, edgecolor="0.4", alpha=0.6)
 
 
@@ -363,10 +376,10 @@ def plot_cumulative_sq(variants: dict, title: str, path: Path) -> Path:
         t_end = max(t_end, float(t[-1]))
     axes[0].set_ylabel("∫ Σ (q − qd)² dt (rad² s)")
     axes[1].set_ylabel("∫ Σ τ² dt (N² m² s)")
-    axes[0].set_title("sum of squared joint-angle errors", loc="left")
-    axes[1].set_title("sum of squared joint torques", loc="left")
     for ax in axes:
         ax.set_ylim(bottom=0.0)
+    axes[0].set_title("sum of squared joint-angle errors", loc="left", **_title_height(axes[0]))
+    axes[1].set_title("sum of squared joint torques", loc="left", **_title_height(axes[1]))
     handles = [h for h in axes[0].get_lines() if not h.get_label().startswith("_")]
     return _finish(figure, axes, handles + shade, t_end, path)
 

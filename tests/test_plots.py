@@ -140,3 +140,52 @@ def test_seven_joint_figure_draws_one_subplot_per_joint_labelled_in_order(tmp_pa
             for ax in axes] == [(0, 0), (1, 0), (2, 0), (3, 0), (0, 1), (1, 1), (2, 1)]
     path = plots.plot_angle_error(variants, "spatial", tmp_path / "angle_error.png")
     assert_valid_png(path)
+
+
+def _drawn_figures(monkeypatch, draw) -> list:
+    """The figures ``draw()`` saves, drawn as saved."""
+    figures = []
+    save = plots._save
+
+    def keep(figure, path, dpi):
+        save(figure, path, dpi)
+        figures.append(figure)
+
+    monkeypatch.setattr(plots, "_save", keep)
+    draw()
+    return figures
+
+
+def test_titles_sit_on_their_axes_and_clear_of_a_y_offset_text(tmp_path, monkeypatch):
+    # Joint 3 held within 1e-7 rad of 0.1 rad: its y axis needs an offset text ("+1e-1" above
+    # the axis, on the left), beside the note of its off-scale limits (on the right). Torques
+    # of 1e4 N m: the sum of squares reaches 1e8, its axis's "1e8" under the left-hand title.
+    run_dir = tmp_path / "run"
+    make_run_folder(run_dir, ("unknown",))
+    arrays = dict(load_run(run_dir).variants["unknown"])
+    q = arrays["q"].copy()
+    q[:, 2] = 0.1 + 1e-7 * np.sin(arrays["t"])
+    arrays["q"], arrays["tau"] = q, 1e4 * arrays["tau"]
+
+    def draw():
+        plots.plot_angle_error({"unknown": arrays}, "offset", tmp_path / "angle_error.png")
+        plots.plot_cumulative_sq({"unknown": arrays}, "offset", tmp_path / "cumulative.png")
+
+    figures = _drawn_figures(monkeypatch, draw)
+    checked = {"placed": 0, "beside an offset": 0}
+    for figure in figures:
+        figure.canvas.draw()  # at the canvas's own dpi, for the boxes measured below
+        renderer = figure.canvas.get_renderer()
+        for ax in figure.axes + [inset for ax in figure.axes for inset in ax.child_axes]:
+            for title in (ax.title, ax._left_title, ax._right_title):
+                if not title.get_text():
+                    continue
+                offset = ax.yaxis.offsetText
+                if offset.get_visible() and offset.get_text():
+                    box = title.get_window_extent(renderer)
+                    assert not box.overlaps(offset.get_window_extent(renderer)), title.get_text()
+                    checked["beside an offset"] += 1
+                else:
+                    assert title.get_position()[1] == 1.0, title.get_text()
+                    checked["placed"] += 1
+    assert checked["beside an offset"] >= 2 and checked["placed"] >= 3  # the insets' too
