@@ -30,12 +30,6 @@ controller), :mod:`limb_mpc.diagrams` (the closed loop, runs, sweeps and what th
 """
 
 import importlib
-from importlib import metadata as _metadata
-
-try:
-    __version__ = _metadata.version("limb-mpc")
-except _metadata.PackageNotFoundError:  # a checkout that was never installed
-    __version__ = "0+unknown"
 
 # name -> (module, attribute): what the front door lends, imported when first asked for.
 _EXPORTS = {
@@ -54,7 +48,21 @@ _EXPORTS = {
 __all__ = ["__version__", *_EXPORTS]
 
 
+def _version() -> str:
+    """The installed package's version; read on first use, as ``importlib.metadata`` alone
+    costs more than the rest of ``limb-mpc list``."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("limb-mpc")
+    except metadata.PackageNotFoundError:  # a checkout that was never installed
+        return "0+unknown"
+
+
 def __getattr__(name: str):
+    if name == "__version__":
+        globals()[name] = value = _version()
+        return value
     try:
         module, attribute = _EXPORTS[name]
     except KeyError:

@@ -36,15 +36,12 @@ import sys
 import traceback
 from pathlib import Path
 
-from limb_mpc import __version__
-from limb_mpc.diagrams.pool import check_jobs, default_jobs
-from limb_mpc.diagrams.run_folder import RunFolderError
-from limb_mpc.scenarios import bundled_scenarios
+# What every command needs, and no more: a command imports the rest itself, so that `list` or
+# `--version` loads no numpy or Drake, and `run` no Matplotlib until it draws.
+from limb_mpc.scenarios import bundled_scenarios, bundled_sweeps
 from limb_mpc.scenarios.errors import ScenarioError
 from limb_mpc.scenarios.key_paths import parse_key_path
-from limb_mpc.scenarios.loading import SetArgument
 from limb_mpc.diagrams.stopping import exit_code, signal_name, stop_signals_raise
-from limb_mpc.systems.kernels import KernelEnvironmentError, check_environment
 from limb_mpc.scenarios.yaml_io import parse_yaml_value, read_scenario_file
 
 __all__ = ["main"]
@@ -98,7 +95,36 @@ class _Parser(argparse.ArgumentParser):
         raise _UsageError(f"{self.prog}: {message}")
 
 
-def _parse_set(text: str) -> SetArgument:
+class _Version(argparse.Action):
+    """``--version``: the installed package's version, read from its metadata only when asked
+    (``importlib.metadata`` costs more than the rest of ``limb-mpc list``)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,
+                 help="show the version and exit"):
+        super().__init__(option_strings, dest, nargs=0, default=default, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        import limb_mpc
+
+        print(f"limb-mpc {limb_mpc.__version__}")
+        parser.exit()
+
+
+def _bad_input_kinds() -> tuple[type, ...]:
+    """The errors reported as bad input (exit 2). Those of modules a command may never import
+    are looked up among the imported ones: an error of a module never imported was not raised."""
+    kinds = [_UsageError, ScenarioError]
+    for module, name in (("limb_mpc.diagrams.run_folder", "RunFolderError"),
+                         ("limb_mpc.systems.kernels", "KernelEnvironmentError")):
+        if module in sys.modules:
+            kinds.append(getattr(sys.modules[module], name))
+    return tuple(kinds)
+
+
+def _parse_set(text: str):
+    """A ``--set`` argument as the loader's :class:`~limb_mpc.scenarios.loading.SetArgument`."""
+    from limb_mpc.scenarios.loading import SetArgument
+
     path, sep, value = text.partition("=")
     path = path.strip()
     if not sep or not path:
@@ -114,11 +140,11 @@ def _build_parser() -> _Parser:
     parser = _Parser(prog="limb-mpc", parents=[common],
                      description="Simulate the thesis's MPC-steered upper limb "
                                  "(Sheth 2010, ch. 4).")
-    parser.add_argument("--version", action="version", version=f"limb-mpc {__version__}")
+    parser.add_argument("--version", action=_Version)
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     commands.required = True
 
-    commands.add_parser("list", parents=[common], help="the bundled scenarios")
+    commands.add_parser("list", parents=[common], help="the bundled scenarios and sweeps")
     commands.add_parser("schema", parents=[common],
                         help="every scenario key with its type, unit, default and allowed values")
 
@@ -196,14 +222,17 @@ def _first_line(text) -> str:
 
 
 def _list(args) -> int:
-    bundled = bundled_scenarios()
-    width = max(len(name) for name in bundled)
-    for name, path in bundled.items():
-        try:
-            description = _first_line(read_scenario_file(path).get("description"))
-        except ScenarioError as error:
-            description = f"(unreadable: {error})"
-        print(f"{name:<{width}}  {description}")
+    sections = {"scenarios (limb-mpc run NAME):": bundled_scenarios(),
+                "sweeps (limb-mpc sweep NAME --out DIR):": bundled_sweeps()}
+    width = max(len(name) for bundled in sections.values() for name in bundled)
+    for number, (heading, bundled) in enumerate(sections.items()):
+        print(("\n" if number else "") + heading)
+        for name, path in bundled.items():
+            try:
+                description = _first_line(read_scenario_file(path).get("description"))
+            except ScenarioError as error:
+                description = f"(unreadable: {error})"
+            print(f"  {name:<{width}}  {description}")
     return 0
 
 
@@ -243,8 +272,10 @@ def _format_table(metrics: dict) -> str:
 
 
 def _run(args) -> int:
+    from limb_mpc.diagrams.pool import check_jobs
     from limb_mpc.diagrams.progress import RunProgress
     from limb_mpc.diagrams.runner import prepare_run, run_scenario
+    from limb_mpc.systems.kernels import check_environment
 
     check_environment()
     sets = [_parse_set(text) for text in args.sets]
@@ -283,8 +314,10 @@ def _run(args) -> int:
 
 
 def _sweep(args) -> int:
+    from limb_mpc.diagrams.pool import check_jobs, default_jobs
     from limb_mpc.diagrams.sweep import ProgressLine, prepare_sweep, run_sweep
     from limb_mpc.diagrams.sweep_engines import check_scheduler
+    from limb_mpc.systems.kernels import check_environment
 
     check_environment()
     if args.jobs is not None:
@@ -377,9 +410,6 @@ def main(argv=None) -> int:
         return 3
     except SystemExit as exit_:  # --help
         return exit_.code if isinstance(exit_.code, int) else 0
-    except (_UsageError, ScenarioError, RunFolderError, KernelEnvironmentError) as error:
-        print(f"error: {' '.join(str(error).split())}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt as error:
         print(f"interrupted ({signal_name(error)})", file=sys.stderr)
         return exit_code(error)
@@ -389,6 +419,9 @@ def main(argv=None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except Exception as error:
+        if isinstance(error, _bad_input_kinds()):
+            print(f"error: {' '.join(str(error).split())}", file=sys.stderr)
+            return 2
         if debug:
             traceback.print_exc()
         else:

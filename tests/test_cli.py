@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import limb_mpc.diagrams.runner
-from limb_mpc.scenarios import bundled_scenarios
+from limb_mpc.scenarios import bundled_scenarios, bundled_sweeps
 from limb_mpc.cli import main
 from limb_mpc.diagrams.run_folder import (FATIGUE_ARRAY_KEYS, OBSERVER_ARRAY_KEYS,
                                           OPTIONAL_ARRAY_KEYS)
@@ -232,12 +232,68 @@ def test_a_new_run_replaces_the_previous_folder(previous_run, capsys):
     assert list(json.loads((out / "metrics.json").read_text())["variants"]) == ["known"]
 
 
+def _listed(out: str) -> dict[str, list[str]]:
+    """``limb-mpc list``'s sections: heading -> its lines (blank-line separated)."""
+    sections = {}
+    for block in out.strip().split("\n\n"):
+        heading, *lines = block.splitlines()
+        sections[heading] = lines
+    return sections
+
+
 def test_list_names_every_bundled_scenario_with_its_description(capsys):
     code, out, _ = run(capsys, "list")
     assert code == 0
-    lines = out.strip().splitlines()
+    lines = _listed(out)["scenarios (limb-mpc run NAME):"]
     assert [line.split()[0] for line in lines] == list(bundled_scenarios())
     assert any("Figure 21" in line for line in lines)
+
+
+def test_list_names_every_bundled_sweep_with_its_description(capsys):
+    code, out, _ = run(capsys, "list")
+    assert code == 0
+    sections = _listed(out)
+    assert list(sections) == ["scenarios (limb-mpc run NAME):",
+                              "sweeps (limb-mpc sweep NAME --out DIR):"]
+    lines = sections["sweeps (limb-mpc sweep NAME --out DIR):"]
+    assert [line.split()[0] for line in lines] == list(bundled_sweeps()) == [
+        "hold_endurance", "population", "push_magnitude", "window_weights"]
+    assert any("random pushes on random links" in line for line in lines)
+    # One column for the descriptions, across both sections.
+    names = [name for bundled in (bundled_scenarios(), bundled_sweeps()) for name in bundled]
+    start = 2 + max(len(name) for name in names) + 2
+    every = [line for block in sections.values() for line in block]
+    assert [line[:start].strip() for line in every] == names
+    assert all(line[start] != " " for line in every)
+
+
+def _imported_by(argv: list[str]) -> tuple[str, set[str], str]:
+    """(exit code, the heavy libraries imported, stderr) of ``limb-mpc ARGV`` in a fresh
+    interpreter."""
+    code = ("import sys\nfrom limb_mpc.cli import main\n"
+            f"code = main({[str(a) for a in argv]!r})\n"
+            "print(code, ' '.join(sorted({m.split('.')[0] for m in sys.modules} & "
+            "{'numpy', 'pydrake', 'matplotlib', 'casadi', 'dask', 'pandas', 'plotly', 'tqdm'})))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True)
+    exit_code, _, loaded = done.stdout.strip().splitlines()[-1].partition(" ")
+    return exit_code, set(loaded.split()), done.stderr
+
+
+@pytest.mark.parametrize("argv", [["--version"], ["list"]])
+def test_version_and_list_import_neither_numpy_nor_drake(argv):
+    assert _imported_by(argv)[:2] == ("0", set())
+
+
+def test_a_run_without_figures_imports_no_matplotlib_and_on_cached_kernels_no_casadi(tmp_path):
+    argv = ["run", "case1", "--variant", "unknown", "--jobs", "1", "--set", "duration=0.1",
+            "--no-figures", "--out", tmp_path / "run"]
+    _imported_by(argv)  # the kernels compiled and cached, if they were not
+    code, loaded, _ = _imported_by(argv)
+    assert code == "0" and loaded == {"numpy", "pydrake"}
+    # A bad --set is reported while the scenario is read, before anything is simulated.
+    code, loaded, err = _imported_by(["run", "case1", "--set", "dt=1"])
+    assert code == "2" and "dt: unknown key" in err and loaded <= {"numpy", "pydrake"}
 
 
 def test_plot_redraws_the_figures_from_the_saved_files(previous_run, capsys):
