@@ -343,10 +343,18 @@ def _sweep(args) -> int:
 
 def _plot(args) -> int:
     from limb_mpc.diagrams.plots import plot_run
-    from limb_mpc.diagrams.sweep import is_sweep_folder, plot_sweep_folder
+    from limb_mpc.diagrams.run_folder import RunFolderError
 
-    paths = (plot_sweep_folder(args.run_dir) if is_sweep_folder(args.run_dir)
-             else plot_run(args.run_dir))
+    try:
+        paths = plot_run(args.run_dir)
+    except RunFolderError:
+        # Not a run folder (a sweep folder holds no timeseries.npz of its own): the sweeps'
+        # module, which loads Drake through the scenarios, is imported only then.
+        from limb_mpc.diagrams.sweep import is_sweep_folder, plot_sweep_folder
+
+        if not is_sweep_folder(args.run_dir):
+            raise
+        paths = plot_sweep_folder(args.run_dir)
     for path in paths:
         print(path)
     return 0

@@ -291,6 +291,10 @@ def test_a_run_without_figures_imports_no_matplotlib_and_on_cached_kernels_no_ca
     _imported_by(argv)  # the kernels compiled and cached, if they were not
     code, loaded, _ = _imported_by(argv)
     assert code == "0" and loaded == {"numpy", "pydrake"}
+    # Redrawing its figures needs Matplotlib, not Drake.
+    code, loaded, _ = _imported_by(["plot", tmp_path / "run"])
+    assert code == "0" and loaded == {"numpy", "matplotlib"}
+    assert (tmp_path / "run" / "angle_error.png").is_file()
     # A bad --set is reported while the scenario is read, before anything is simulated.
     code, loaded, err = _imported_by(["run", "case1", "--set", "dt=1"])
     assert code == "2" and "dt: unknown key" in err and loaded <= {"numpy", "pydrake"}
