@@ -216,10 +216,14 @@ def draw_figures(series: dict, out: Path) -> None:
                ("torque.png", "joint torque", "N m", series["tau"], TAU_LOWER, TAU_UPPER,
                 "torque limit", "steps-post"))
     for name, quantity, unit, values, lower, upper, limit_label, drawstyle in figures:
-        figure, axes = plt.subplots(3, 1, sharex=True, figsize=(8.0, 7.8))
-        figure.subplots_adjust(left=0.1, right=0.98, top=1 - 0.55 / 7.8, bottom=0.87 / 7.8,
-                               hspace=0.42 / ((1 - 1.42 / 7.8) * 7.8 / 3 - 0.28))
-        figure.suptitle(f"case1: {quantity}", fontweight="bold", y=1 - 0.12 / 7.8, va="top")
+        # limb-mpc's fixed layout, in inches: 0.8 left, 0.15 right, 0.55 on top for the title,
+        # 0.87 below for the time label and the legend, 0.42 between the axes.
+        width, height, gap = 8.0, 7.8, 0.42
+        figure, axes = plt.subplots(3, 1, sharex=True, figsize=(width, height))
+        axes_height = (height - 0.55 - 0.87 - 2 * gap) / 3
+        figure.subplots_adjust(left=0.8 / width, right=1 - 0.15 / width, top=1 - 0.55 / height,
+                               bottom=0.87 / height, hspace=gap / axes_height)
+        figure.suptitle(f"case1: {quantity}", fontweight="bold", y=1 - 0.12 / height, va="top")
         drawn_limit = False
         for joint, ax in enumerate(axes):
             y = values[:, joint]
