@@ -20,7 +20,10 @@ spawned workers take to reach their first update.
    imports (its spawned workers do too): the time from the interpreter's start to the first
    variant's first update (its first progress report, sent at t = 0 just before the update)
    and to the end, median of ``--runs``. The main process reads the workers' reports every
-   2 ms here instead of every 0.2 s, so the first one is seen when it is sent.
+   2 ms here instead of every 0.2 s, so the first one is seen when it is sent. Beside it, what
+   a spawned worker pays before it can simulate: a fresh interpreter that imports what the
+   ``limb-mpc`` script and the runner import (the worker's ``__mp_main__`` and its job's
+   function), its wall and CPU time.
 
 Prints the tables and writes benchmarks/results/whole_process.json (``--quick``:
 whole_process_quick.json, one run each: a smoke test, not a measurement).
@@ -150,6 +153,27 @@ def first_update(runs: int, folder: Path) -> dict:
     return samples
 
 
+WORKER_IMPORTS = ("import limb_mpc.cli  # a spawned worker's __mp_main__, the limb-mpc script\n"
+                  "import limb_mpc.diagrams.runner  # its job's function\n")
+
+
+def worker_imports(runs: int) -> dict:
+    """(wall s, CPU s) of a fresh interpreter importing what a spawned worker imports before
+    it unpickles its job (one untimed first)."""
+    samples = {"wall_s": [], "cpu_s": []}
+    for run in range(runs + 1):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-c", WORKER_IMPORTS], check=True, env=environment())
+        wall = time.perf_counter() - start
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        if run:
+            samples["wall_s"].append(wall)
+            samples["cpu_s"].append((after.ru_utime - before.ru_utime)
+                                    + (after.ru_stime - before.ru_stime))
+    return samples
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description="The whole process, ours beside CasADi.")
     parser.add_argument("--runs", type=int, default=5)
@@ -163,6 +187,7 @@ def main() -> None:
         samples = whole_process(runs, folder)
         differences = agreement(folder)
         spawned = first_update(runs, folder)
+        imports = worker_imports(runs)
     medians = {name: {key: statistics.median(values) for key, values in s.items()}
                for name, s in samples.items()}
     out["whole_process"] = {name: {**samples[name], **{f"median_{k}": v for k, v in m.items()}}
@@ -187,6 +212,11 @@ def main() -> None:
                 ["jobs", "imports done", "first variant's first update", "end"],
                 [[jobs, f"{m['import_s']:.2f}", f"{m['first_update_s']:.2f}", f"{m['end_s']:.2f}"]
                  for jobs, m in spawned_medians.items()])
+    out["worker_imports"] = {**imports, **{f"median_{k}": statistics.median(v)
+                                           for k, v in imports.items()}}
+    print(f"   a fresh interpreter importing what a spawned worker imports before its job: "
+          f"{out['worker_imports']['median_wall_s']:.2f} s wall, "
+          f"{out['worker_imports']['median_cpu_s']:.2f} s CPU")
     out["machine"]["load_average_end"] = list(os.getloadavg())
     print(f"\nload average: start {out['machine']['load_average_start']}, "
           f"end {out['machine']['load_average_end']}")
