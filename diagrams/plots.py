@@ -170,8 +170,8 @@ def _title_height(ax) -> dict:
     """``set_title``'s ``y``: 1.0 (the top of the axes, where Matplotlib's automatic placement
     puts a title on axes like these) unless the y axis will show an offset text ("1e-5",
     "+2.18e-1" above it), which the automatic placement lifts the title clear of. Placing it
-    saves measuring every tick label of the axes and its insets again at drawing time, a sixth
-    of a figure's time. Call it with the axes' y range set."""
+    saves measuring every tick label of the axes and its insets again at drawing time (about
+    an eighth of Case 1's two figures). Call it with the axes' y range set."""
     formatter = ax.yaxis.get_major_formatter()
     formatter.set_locs(ax.yaxis.get_majorticklocs())
     return {} if formatter.get_offset() else {"y": 1.0}
