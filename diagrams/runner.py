@@ -160,10 +160,11 @@ def _observer_arrays(s: Scenario, result) -> dict:
             "external_torque": external.reshape(len(result.t), plant.num_joints)}
 
 
-def simulate_scenario(s: Scenario, name: str = "", progress: Callable | None = None
-                      ) -> VariantRun:
+def simulate_scenario(s: Scenario, name: str = "", progress: Callable | None = None,
+                      parts=None) -> VariantRun:
     """Simulate one resolved, validated scenario (see :func:`limb_mpc.diagrams.simulation.simulate`,
-    which calls ``progress(simulated_s, wall_s)`` as it goes)."""
+    which calls ``progress(simulated_s, wall_s)`` as it goes); ``parts`` (a
+    :class:`limb_mpc.diagrams.reuse.BuiltParts`) lends it what earlier runs built."""
     with warnings.catch_warnings():
         # validate_scenario has already reported an unreachable desired_q, by its key path.
         warnings.simplefilter("ignore", UnreachableTargetWarning)
@@ -176,7 +177,7 @@ def simulate_scenario(s: Scenario, name: str = "", progress: Callable | None = N
             model=s.model() if s.controller_arm is not None else None,
             simulator_config=s.simulator, log_period=s.log_period, max_speed=s.max_speed,
             joint_stops=s.plant_joint_stops(), model_joint_stops=s.model_joint_stops(),
-            fatigue=s.fatigue(), strength=s.strength(), progress=progress)
+            fatigue=s.fatigue(), strength=s.strength(), progress=progress, parts=parts)
     return VariantRun(name=name, arrays=variant_arrays(s, result),
                       wall_time_s=float(result.wall_time_s), diverged_at=result.diverged_at,
                       divergence_reason=result.divergence_reason)

@@ -89,7 +89,7 @@ def build_diagram(arm: ArmParameters, q0, v0, qd, vd=None,
                   joint_stops: JointStops | None = None,
                   model_joint_stops: JointStops | None = None,
                   fatigue: FatigueParameters | None = None,
-                  strength: Strength | None = None) -> ArmDiagram:
+                  strength: Strength | None = None, parts=None) -> ArmDiagram:
     """The closed loop of thesis Figure 1, every subsystem and port named.
 
     ``qd`` is the desired posture (n,), or with ``desired_times`` (K,) s a reaching task: the
@@ -107,6 +107,10 @@ def build_diagram(arm: ArmParameters, q0, v0, qd, vd=None,
     their capacity to the controller too. ``strength`` (systems.strength) is the muscles'
     fresh strength at each angle and speed (None: the torque box); with it the plant applies at
     most that, tiring or not, and the controller bounds every predicted torque by it.
+
+    ``parts`` (a :class:`limb_mpc.diagrams.reuse.BuiltParts`) hands out the kernels and the
+    controller's problem built by an earlier diagram of the same arguments, instead of building
+    them again.
     """
     n = arm.num_joints
     if model_joint_stops is None and model is None:
@@ -115,7 +119,13 @@ def build_diagram(arm: ArmParameters, q0, v0, qd, vd=None,
     settings = settings or MpcSettings()
     builder = DiagramBuilder()
     source = DisturbanceSource(disturbances, arm)  # validates them first
-    compiled = compile_kernels(arm, source, settings, model)
+    if parts is None:
+        compiled, problem = compile_kernels(arm, source, settings, model), None
+    else:
+        compiled = parts.kernels(arm, source, settings, model)
+        problem = None if solver is not None else parts.problem(
+            model or arm, settings, source.measured_disturbances, source.known_disturbances,
+            compiled.residual, model_joint_stops, strength)
     plant = builder.AddNamedSystem("arm", RecursiveLagrangianArm(
         arm, np.concatenate([q0, v0]), kernels=compiled, joint_stops=joint_stops,
         strength_limited=fatigue is not None or strength is not None, strength=strength))
@@ -124,7 +134,7 @@ def build_diagram(arm: ArmParameters, q0, v0, qd, vd=None,
         model or arm, settings, measured=source.measured_disturbances,
         known=source.known_disturbances, solver=solver, residual_evaluator=compiled.residual,
         joint_stops=model_joint_stops, fatigue_aware=fatigue is not None and fatigue.aware,
-        strength=strength))
+        strength=strength, problem=problem))
     if desired_times is None:
         desired = builder.AddNamedSystem(
             "desired_state", ConstantVectorSource(np.concatenate([qd, vd]).astype(float)))
@@ -232,7 +242,7 @@ def simulate(arm: ArmParameters, q0, v0, qd, duration: float, vd=None,
              model_joint_stops: JointStops | None = None,
              fatigue: FatigueParameters | None = None,
              strength: Strength | None = None, progress=None,
-             budget=None) -> SimulationResult:
+             budget=None, parts=None) -> SimulationResult:
     """Run the closed loop for ``duration`` seconds and return the logged arrays.
 
     The plant is integrated by the Drake Simulator with error control (``simulator_config``,
@@ -248,7 +258,7 @@ def simulate(arm: ArmParameters, q0, v0, qd, duration: float, vd=None,
     (:class:`UnreachableTargetWarning`, naming the joint, the value and the limits). With
     ``desired_times`` (K,) s, ``qd`` (K, n) are the postures of a reaching task, each active
     from its time on (see :func:`build_diagram`, which also says what ``joint_stops``,
-    ``model_joint_stops``, ``fatigue`` and ``strength`` are).
+    ``model_joint_stops``, ``fatigue``, ``strength`` and ``parts`` are).
 
     ``progress(simulated_s, wall_s)``, if given, is called from the Simulator's monitor every
     :data:`PROGRESS_PERIOD_S` of wall time, and once at the end; it only watches, so the
@@ -265,7 +275,7 @@ def simulate(arm: ArmParameters, q0, v0, qd, duration: float, vd=None,
     handles = build_diagram(arm, np.asarray(q0, float), np.asarray(v0, float),
                             np.asarray(qd, float), vd, disturbances, settings, model,
                             log_period, solver, desired_times, joint_stops, model_joint_stops,
-                            fatigue, strength)
+                            fatigue, strength, parts)
     simulator = Simulator(handles.diagram)
     config = simulator_config or default_simulator_config()
     ApplySimulatorConfig(config, simulator)

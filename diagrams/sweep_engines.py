@@ -41,16 +41,19 @@ import urllib.parse
 from typing import Iterable, Iterator
 
 from limb_mpc.diagrams.pool import WORKER_TASKS, run_on_pool, usable_cores
+from limb_mpc.diagrams.reuse import BuiltParts
 from limb_mpc.diagrams.stopping import die_with_parent, raise_if_stopped
 from limb_mpc.scenarios.errors import ScenarioError
 
-__all__ = ["CONNECT_TIMEOUT", "run_job", "run_batch", "run_jobs", "open_engine",
+__all__ = ["CONNECT_TIMEOUT", "PARTS", "run_job", "run_batch", "run_jobs", "open_engine",
            "parse_scheduler", "check_scheduler"]
 
 # How long a Client tries to reach a scheduler before the sweep is refused.
 CONNECT_TIMEOUT = "20s"
 # Batches waiting on a Dask cluster at once, per worker thread: enough that none waits.
 _BATCHES_PER_THREAD = 2
+# What this process's jobs have built, lent to its next ones (limb_mpc.diagrams.reuse).
+PARTS = BuiltParts()
 
 
 def run_job(job: dict) -> dict:
@@ -59,7 +62,8 @@ def run_job(job: dict) -> dict:
     variant's :func:`~limb_mpc.diagrams.metrics.variant_metrics`, ``settling_time`` None for a
     diverged run, plus ``diverged_at``) and, if the job asks to keep it, ``arrays``. A job whose
     point could not be resolved (its ``error``, from the main process) is recorded as failed
-    with that error, and nothing runs."""
+    with that error, and nothing runs. The kernels and the controller's problem are those
+    :data:`PARTS` built for an earlier job of the same arguments, if any."""
     from limb_mpc.diagrams.metrics import variant_metrics
     from limb_mpc.diagrams.runner import simulate_scenario
 
@@ -68,7 +72,7 @@ def run_job(job: dict) -> dict:
     if job.get("error"):
         return dict(record, status="failed", error=job["error"])
     try:
-        run = simulate_scenario(job["scenario"], job["variant"])
+        run = simulate_scenario(job["scenario"], job["variant"], parts=PARTS)
         metrics = dict(variant_metrics(run.arrays, run.wall_time_s))
         metrics["diverged_at"] = run.diverged_at
         if run.diverged_at is not None:

@@ -55,6 +55,9 @@ class ModelPredictiveController(LeafSystem):
 
     ``problem`` is the :class:`MpcProblem` it loads and solves; it holds no memory between
     updates (each update loads it afresh), so one controller serves any number of Contexts.
+    Passing ``problem`` in shells one already built for the same arguments (a sweep's worker
+    builds one for all its points of the same settings, limb_mpc.diagrams.reuse), its torque box
+    and strength capacity set back to the fresh ones.
     ``model`` is the controller's own arm (the plant's by default, so model mismatch can be
     studied). ``solver`` may be any object with ``Solve(prog, initial_guess, options)`` to inject
     faults in tests. ``residual_evaluator`` is handed to the problem (see :class:`MpcProblem`).
@@ -70,11 +73,18 @@ class ModelPredictiveController(LeafSystem):
     def __init__(self, model: ArmParameters, settings: MpcSettings | None = None,
                  measured: Sequence[Disturbance] = (), known: Sequence[Disturbance] = (),
                  solver=None, residual_evaluator=None, joint_stops: JointStops | None = None,
-                 fatigue_aware: bool = False, strength: Strength | None = None):
+                 fatigue_aware: bool = False, strength: Strength | None = None,
+                 problem: MpcProblem | None = None):
         super().__init__()
-        self.problem = problem = MpcProblem(model, settings, measured, known, solver,
-                                            residual_evaluator, joint_stops=joint_stops,
-                                            strength=strength)
+        if problem is None:
+            problem = MpcProblem(model, settings, measured, known, solver, residual_evaluator,
+                                 joint_stops=joint_stops, strength=strength)
+        else:
+            # What an earlier run may have narrowed (tiring muscles), as a fresh problem has it.
+            problem.set_torque_limits(model.tau_lower, model.tau_upper)
+            if problem.strength is not None:
+                problem.set_strength_capacity(np.ones(2 * problem.n))
+        self.problem = problem
         self.joint_stops = joint_stops
         self.model, self.settings = model, problem.settings  # validated by the problem
         settings, n = problem.settings, problem.n

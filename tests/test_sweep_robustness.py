@@ -170,7 +170,7 @@ def test_damaged_records_are_run_again_and_said_so(tmp_path, capsys):
 
 def test_runs_that_all_fail_alike_stop_the_sweep_and_are_not_recorded(tmp_path, capsys,
                                                                      monkeypatch):
-    def broken(scenario, name=""):
+    def broken(scenario, name="", **options):
         raise OSError("libkernel.so: cannot open shared object file")
 
     monkeypatch.setattr(runner, "simulate_scenario", broken)
@@ -187,7 +187,7 @@ def test_runs_that_all_fail_alike_stop_the_sweep_and_are_not_recorded(tmp_path, 
 
 
 def test_runs_that_fail_differently_are_recorded(tmp_path, monkeypatch):
-    def broken(scenario, name=""):
+    def broken(scenario, name="", **options):
         raise RuntimeError(f"a solver crashed at {scenario.disturbances[0].magnitude} N")
 
     monkeypatch.setattr(runner, "simulate_scenario", broken)

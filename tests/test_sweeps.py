@@ -109,10 +109,10 @@ def test_a_failing_point_is_recorded_and_the_others_go_on(tmp_path, monkeypatch)
 
     real = runner.simulate_scenario
 
-    def simulate(scenario, name=""):
+    def simulate(scenario, name="", **options):
         if scenario.disturbances[0].magnitude == 8.0 and name == "known":
             raise RuntimeError("a solver crashed")
-        return real(scenario, name)
+        return real(scenario, name, **options)
 
     monkeypatch.setattr(runner, "simulate_scenario", simulate)
     summary = run_sweep(_spec(tmp_path), tmp_path / "out")

@@ -1,0 +1,115 @@
+"""What a process that simulates many closed loops builds once: the kernels and the controller's
+problem, handed to every diagram built with the same arguments.
+
+A sweep's points mostly share the arm and the controller's settings and differ in the push, the
+start or the target. A :class:`BuiltParts` (one per worker process, :mod:`limb_mpc.diagrams.
+sweep_engines`) keeps what building a diagram would otherwise make again for each of them:
+
+* the diagram's kernels (:func:`limb_mpc.diagrams.simulation.compile_kernels`: the plant's
+  forward dynamics and push Jacobians, the controller's residual, the observer's momentum),
+  which would otherwise be looked up in the kernel cache and loaded anew;
+* the controller's :class:`~limb_mpc.systems.mpc_problem.MpcProblem`: its Drake program, the
+  conditioning of its variables, the solver and, for the SQP, the cost's Hessian, the limits'
+  matrix and the condensing read from the program at its first solve.
+
+Both are keyed by everything they are built from (:func:`part_key`), so two arguments share a
+part only when they hold the same values (a point whose push the controller models gets a
+problem of its own). Reuse gives the same arrays, to the bit, as building afresh: the kernels
+are functions of their inputs alone, and a problem holds no memory between updates (each loads
+it afresh; the warm start and the held torque live in the Context) except its torque box and
+strength capacity, which the controller sets back when it takes the problem
+(:class:`~limb_mpc.systems.mpc.ModelPredictiveController`). The LeafSystems themselves are built
+for each diagram: a System belongs to one Diagram.
+
+The last :data:`KEPT` parts of each kind are kept, so a sweep that alternates variants (one
+problem each) reuses every one of them.
+"""
+
+import dataclasses
+import enum
+import os
+import pickle
+from collections import OrderedDict
+
+import numpy as np
+
+from limb_mpc.diagrams.simulation import compile_kernels
+from limb_mpc.systems.mpc_problem import MpcProblem
+
+__all__ = ["KEPT", "BuiltParts", "part_key"]
+
+# Parts kept of each kind: a sweep's variants at a point (three bundled at most) and a few more.
+KEPT = 8
+
+
+def part_key(value) -> str:
+    """A text equal for two values exactly when they hold the same data: a dataclass by its
+    type and the fields it compares (a cache a field keeps, such as ``ArmParameters.derived``,
+    is left out), an array by its type, shape and bytes, a float by its exact repr, containers
+    item by item; any other object by its pickled bytes."""
+    return repr(_canonical(value))
+
+
+def _canonical(value):
+    if value is None or isinstance(value, (bool, int, float, str, bytes, enum.Enum)):
+        return value
+    if isinstance(value, np.ndarray):
+        return ("ndarray", value.dtype.str, value.shape, value.tobytes())
+    if isinstance(value, np.generic):
+        return ("scalar", value.dtype.str, value.tobytes())
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return (type(value).__module__, type(value).__qualname__,
+                tuple((f.name, _canonical(getattr(value, f.name)))
+                      for f in dataclasses.fields(value) if f.compare))
+    if isinstance(value, (list, tuple)):
+        return (type(value).__name__, tuple(_canonical(item) for item in value))
+    if isinstance(value, dict):
+        return ("dict", tuple((_canonical(k), _canonical(v)) for k, v in value.items()))
+    return ("pickled", pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL))
+
+
+class BuiltParts:
+    """The kernels and problems built so far in this process, by their arguments (module
+    docstring). ``built`` and ``reused`` count, by kind (``kernels``, ``problem``), the parts
+    built and those handed out again."""
+
+    def __init__(self, kept: int = KEPT):
+        self.kept = kept
+        self._parts: dict = {"kernels": OrderedDict(), "problem": OrderedDict()}
+        self.built = {kind: 0 for kind in self._parts}
+        self.reused = {kind: 0 for kind in self._parts}
+
+    def _get(self, kind: str, arguments: tuple, build):
+        # The process's kernel choice (LIMB_MPC_KERNEL) is part of what a kernel is built from.
+        key = part_key((arguments, os.environ.get("LIMB_MPC_KERNEL", "")))
+        parts = self._parts[kind]
+        if key in parts:
+            parts.move_to_end(key)
+            self.reused[kind] += 1
+            return parts[key]
+        part = parts[key] = build()
+        self.built[kind] += 1
+        while len(parts) > self.kept:
+            parts.popitem(last=False)
+        return part
+
+    def kernels(self, arm, source, settings, model=None):
+        """:func:`~limb_mpc.diagrams.simulation.compile_kernels` of these arguments."""
+        modelled = source.measured_disturbances + source.known_disturbances
+        plant_model = model or arm
+        arguments = (arm, [(d.link, d.local_point(arm)) for d in source.disturbances],
+                     plant_model, [(d.link, d.local_point(plant_model)) for d in modelled],
+                     settings.residual_evaluator, settings.observer is not None)
+        return self._get("kernels", arguments,
+                         lambda: compile_kernels(arm, source, settings, model))
+
+    def problem(self, model, settings, measured, known, residual_evaluator, joint_stops=None,
+                strength=None) -> MpcProblem:
+        """An :class:`MpcProblem` of these arguments, its residual kernel ``residual_evaluator``
+        (the one :meth:`kernels` gave for them)."""
+        arguments = (model, settings, list(measured), list(known), joint_stops, strength,
+                     residual_evaluator.backend, residual_evaluator.links,
+                     residual_evaluator.points)
+        return self._get("problem", arguments, lambda: MpcProblem(
+            model, settings, measured, known, residual_evaluator=residual_evaluator,
+            joint_stops=joint_stops, strength=strength))
