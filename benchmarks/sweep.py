@@ -1,26 +1,37 @@
-"""Sweep throughput: points per minute for 64 short points on each engine, against a direct
-``simulate_scenario()`` loop and against today's shell loop of ``limb-mpc run``; and, with
-``--scale``, the memory of a long sweep on Dask.
+"""Sweep throughput: points per hour for 64 short points on each engine, against a direct
+``simulate_scenario()`` loop and against today's shell loop of ``limb-mpc run``; with
+``--reuse``, what a worker's reuse of the kernels and the controller's problem saves a point;
+and, with ``--scale``, the memory of a long sweep on Dask.
 
-The points: case1's push at 64 magnitudes (1-20 N), the unknown variant, ``--duration`` s each.
+The points: case1's push at 64 magnitudes (1-20 N), the unknown variant, ``--duration`` s each,
+every ``--set KEY=VALUE`` given (``--set controller.solver=sqp``) held at every point.
 Engines: this process (``--jobs 1``), a local pool of 2 workers, a Dask LocalCluster of 1 and 2
-workers (each started inside the timing: its start-up is part of the cost). The per-point
-overhead is a one-worker engine's time per point less the direct loop's. Prints a table and
-writes benchmarks/results/sweep.json.
+workers (each started inside the timing: its start-up is part of the cost). Each engine's
+points per hour are given for the whole sweep (from ``run_sweep`` called to returned: the
+points' validation and resolution, the engine's start and the results written) and after its
+first record (from the first record to the last: the rate of a long sweep, whose start-up is
+spread over its points). The per-point overhead is a one-worker engine's time per point less
+the direct loop's. Prints a table and writes benchmarks/results/sweep.json (``--out``).
+
+``--reuse`` runs the points in this process, alternately on fresh parts (every point builds its
+kernels and problem, as without reuse) and on one :class:`limb_mpc.diagrams.reuse.BuiltParts`,
+and prints the median wall and CPU time of a point for each.
 
 ``--scale N`` runs N points (default 2,000, of ``--scale-duration`` s) on ``local:2`` and on the
 local pool of 2, sampling every half second the resident memory of each Dask worker process and
 of each process a worker starts for a batch (limb_mpc.diagrams.sweep_engines.run_batch), and
 checks that both engines write the same results.csv (apart from the timing columns). Drake
-1.51 keeps ~1.3 MiB a point in the process that simulates it; the target is every worker under
+1.51 keeps ~0.65 MiB a point in the process that simulates it; the target is every worker under
 600 MiB throughout. Writes benchmarks/results/sweep_scale.json.
 
-    python benchmarks/sweep.py [--points 64] [--duration 1.0] [--shell-runs 3]
+    python benchmarks/sweep.py [--points 64] [--duration 1.0] [--shell-runs 3] [--set KEY=VALUE]
+    python benchmarks/sweep.py --reuse [--points 64] [--set KEY=VALUE]
     python benchmarks/sweep.py --scale 2000 [--scale-duration 0.5]
 """
 
 import argparse
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -33,21 +44,35 @@ import numpy as np
 
 
 from common import print_table  # noqa: E402  (run as a script, benchmarks/ is on sys.path)
+from limb_mpc.diagrams import sweep_engines  # noqa: E402
+from limb_mpc.diagrams.reuse import BuiltParts  # noqa: E402
 from limb_mpc.diagrams.runner import simulate_scenario  # noqa: E402
 from limb_mpc.diagrams.sweep import (TIMING_COLUMNS, prepare_sweep, read_results,  # noqa: E402
                                       run_sweep)
+from limb_mpc.scenarios.yaml_io import flow_yaml  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "sweep.json"
 SCALE_RESULTS = RESULTS.with_name("sweep_scale.json")
 MIB = 2 ** 20
 
 
-def _spec(folder: Path, points: int, duration: float) -> Path:
+def _spec(folder: Path, points: int, duration: float, sets: dict | None = None) -> Path:
     magnitudes = [round(float(m), 6) for m in np.linspace(1.0, 20.0, points)]
+    held = "".join(f"  {key}: [{flow_yaml(value)}]\n" for key, value in (sets or {}).items())
     path = folder / "bench_sweep.yaml"
     path.write_text(f"base: case1\ngrid:\n  disturbances[0].magnitude: {magnitudes}\n"
-                    f"  duration: [{duration}]\nvariants: [unknown]\n")
+                    f"  duration: [{duration}]\n{held}variants: [unknown]\n")
     return path
+
+
+def _set(text: str) -> tuple:
+    """``KEY=VALUE`` with VALUE read as YAML (``controller.solver=sqp``)."""
+    import yaml
+
+    key, separator, value = text.partition("=")
+    if not separator or not key:
+        raise argparse.ArgumentTypeError(f"--set: must be KEY=VALUE, got {text!r}")
+    return key, yaml.safe_load(value)
 
 
 def _direct(spec: Path, folder: Path) -> float:
@@ -61,18 +86,65 @@ def _direct(spec: Path, folder: Path) -> float:
     return time.perf_counter() - start
 
 
-def _engine(spec: Path, folder: Path, scheduler, jobs: int) -> float:
+def _engine(spec: Path, folder: Path, scheduler, jobs: int) -> tuple[float, float]:
+    """(seconds of the whole sweep, seconds from its first record to its last)."""
+    finished = []
     start = time.perf_counter()
-    summary = run_sweep(spec, folder, scheduler=scheduler, jobs=jobs)
+    summary = run_sweep(spec, folder, scheduler=scheduler, jobs=jobs,
+                        progress=lambda *_: finished.append(time.perf_counter()))
     elapsed = time.perf_counter() - start
     assert summary.failed == 0 and summary.lost == 0, summary
-    return elapsed
+    return elapsed, finished[-1] - finished[0]
 
 
-def _shell(runs: int, duration: float) -> float:
+def reuse(points: int, duration: float, sets: dict) -> None:
+    """The ``--reuse`` comparison of the module docstring."""
+    from limb_mpc.diagrams.sweep_engines import run_job
+
+    with tempfile.TemporaryDirectory() as tmp:
+        prepared = prepare_sweep(_spec(Path(tmp), points, duration, sets), Path(tmp) / "unused")
+        jobs = [{"point": point.point_id, "index": point.index, "variant": variant,
+                 "scenario": scenario, "error": "", "keep": False}
+                for point in prepared.points
+                for variant, scenario in point.resolved(point.variants)]
+    shared = BuiltParts()
+    times = {"fresh": [], "reused": []}
+    try:
+        for i, job in enumerate([jobs[0], *jobs]):  # the first, twice: warm
+            for label in ("fresh", "reused") if i % 2 else ("reused", "fresh"):
+                sweep_engines.PARTS = shared if label == "reused" else BuiltParts(kept=0)
+                wall, cpu = time.perf_counter(), time.process_time()
+                record = run_job(job)
+                assert record["status"] == "ok", record
+                if i:
+                    times[label].append((time.perf_counter() - wall, time.process_time() - cpu))
+    finally:
+        sweep_engines.PARTS = BuiltParts()
+    rows, results = [], {"points": points, "duration_s": duration, "sets": sets}
+    for label, values in times.items():
+        wall, cpu = np.median(np.array(values), axis=0) * 1e3
+        results[label] = {"wall_ms_median": wall, "cpu_ms_median": cpu}
+        rows.append([label, f"{wall:.1f}", f"{cpu:.1f}"])
+    results["reused_parts"] = {"built": shared.built, "reused": shared.reused}
+    print_table(f"{points} points of {duration} s (case1, unknown push{_shown(sets)}), one "
+                f"process, fresh and reused parts alternately",
+                ["parts", "wall ms/point (median)", "CPU ms/point (median)"], rows)
+    print(f"\nbuilt {shared.built}, reused {shared.reused}")
+    path = RESULTS.with_name("sweep_reuse.json")
+    path.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"wrote {path}")
+
+
+def _shown(sets: dict) -> str:
+    return "".join(f", {key}={flow_yaml(value)}" for key, value in sets.items())
+
+
+def _shell(runs: int, duration: float, sets: dict) -> float:
     """Seconds per point of ``limb-mpc run`` in a shell loop (one process a point)."""
     command = [sys.executable, "-m", "limb_mpc.cli", "run", "case1", "--variant",
                "unknown", "--set", f"duration={duration}", "--jobs", "1"]
+    for key, value in sets.items():
+        command += ["--set", f"{key}={flow_yaml(value)}"]
     times = []
     with tempfile.TemporaryDirectory() as folder:
         for i in range(runs):
@@ -171,17 +243,27 @@ def main(argv=None) -> None:
     parser.add_argument("--scale", type=int, nargs="?", const=2000, default=None,
                         metavar="POINTS", help="the memory study of a long sweep on Dask")
     parser.add_argument("--scale-duration", type=float, default=0.5)
+    parser.add_argument("--set", dest="sets", type=_set, action="append", default=[],
+                        metavar="KEY=VALUE", help="held at every point (controller.solver=sqp)")
+    parser.add_argument("--reuse", action="store_true",
+                        help="fresh against reused parts, in this process")
+    parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
+    sets = dict(args.sets)
     if args.scale is not None:
         scale(args.scale, args.scale_duration)
         return
-    rows, results = [], {"points": args.points, "duration_s": args.duration,
-                         "machine": platform.processor() or platform.machine(), "engines": {}}
+    if args.reuse:
+        reuse(args.points, args.duration, sets)
+        return
+    rows, results = [], {"points": args.points, "duration_s": args.duration, "sets": sets,
+                         "machine": platform.processor() or platform.machine(),
+                         "load_average": list(os.getloadavg()), "engines": {}}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        spec = _spec(tmp, args.points, args.duration)
+        spec = _spec(tmp, args.points, args.duration, sets)
         direct = _direct(spec, tmp)
-        shell = _shell(args.shell_runs, args.duration)
+        shell = _shell(args.shell_runs, args.duration, sets)
         engines = [("direct simulate_scenario() loop", None, None, 1),
                    ("shell loop of limb-mpc run", None, None, 1),
                    ("sweep, this process (--jobs 1)", "serial", None, 1),
@@ -189,21 +271,29 @@ def main(argv=None) -> None:
                    ("sweep, Dask LocalCluster of 1", "dask1", "local:1", 1),
                    ("sweep, Dask LocalCluster of 2", "dask2", "local:2", 2)]
         for label, key, scheduler, jobs in engines:
+            steady = None
             if key is None:
                 seconds = direct if label.startswith("direct") else shell * args.points
             else:
-                seconds = _engine(spec, tmp / key, scheduler, jobs if scheduler is None else 1)
+                seconds, recording = _engine(spec, tmp / key, scheduler,
+                                             jobs if scheduler is None else 1)
+                steady = (args.points - 1) / recording * 3600
             per_point = seconds / args.points
             overhead = (per_point - direct / args.points) * 1e3 if jobs == 1 else None
-            results["engines"][label] = {"seconds": seconds, "points_per_minute":
-                                         60 / per_point, "overhead_ms_per_point": overhead}
-            rows.append([label, f"{seconds:.1f}", f"{60 / per_point:.0f}",
+            results["engines"][label] = {
+                "seconds": seconds, "points_per_hour": 3600 / per_point,
+                "points_per_hour_after_first_record": steady,
+                "points_per_minute": 60 / per_point, "overhead_ms_per_point": overhead}
+            rows.append([label, f"{seconds:.1f}", f"{3600 / per_point:,.0f}",
+                         "-" if steady is None else f"{steady:,.0f}",
                          "-" if overhead is None else f"{overhead:.0f}"])
-    print_table(f"{args.points} points of {args.duration} s (case1, unknown push)",
-                ["engine", "total s", "points/min", "overhead ms/point (1 worker)"], rows)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(results, indent=2) + "\n")
-    print(f"\nwrote {RESULTS}")
+    print_table(f"{args.points} points of {args.duration} s (case1, unknown push{_shown(sets)}), "
+                f"load average {os.getloadavg()[0]:.1f}",
+                ["engine", "total s", "points/h", "points/h after the first record",
+                 "overhead ms/point (1 worker)"], rows)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"\nwrote {args.out}")
 
 
 if __name__ == "__main__":

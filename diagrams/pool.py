@@ -4,8 +4,11 @@ Workers are spawned (no fork of a process that holds Drake's threads), hold the 
 that a Ctrl-C reaches the main process alone (:mod:`limb_mpc.diagrams.stopping`), die with it,
 and are replaced every :data:`WORKER_TASKS` jobs: in Drake 1.51 a LeafSystem written in Python
 is never freed (drake issues #22515, #24162: ports and callbacks pin it through C++), about
-1.3 MiB a simulated variant, so a fresh worker now and then keeps a long sweep's memory bounded
-(64 jobs: ~80 MiB) while its start-up (imports, ~2 s) is paid once per 64 jobs. The workers
+0.65 MiB a simulated variant whatever its length (the diagram's systems; the kernels and the
+controller's problem are built once, limb_mpc.diagrams.reuse), so a fresh worker now and then
+keeps a long sweep's memory bounded (256 jobs: ~170 MiB over the ~100 MiB of a worker that has
+run one) while its start-up (imports and the first job's parts, ~0.6 s of CPU) is paid once per
+256 jobs, about 2 ms a job. The workers
 are replaced a pool at a time, a fresh pool for each ``workers * WORKER_TASKS`` jobs: Python
 3.11's own ``max_tasks_per_child`` replaces them one by one, but its pool hangs for good once
 the first workers retire (CPython gh-115634; 20 jobs on 2 workers of 2 jobs each stop after
@@ -35,7 +38,7 @@ from limb_mpc.scenarios.errors import ScenarioError
 __all__ = ["WORKER_TASKS", "check_jobs", "usable_cores", "default_jobs", "run_on_pool", "report",
            "reporting"]
 
-WORKER_TASKS = 64
+WORKER_TASKS = 256
 # Jobs handed to a pool ahead of its free workers, per worker: enough that none waits.
 _WAITING_PER_WORKER = 2
 # How often (s) the main process reads the reports while it waits for results.

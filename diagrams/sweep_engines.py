@@ -91,7 +91,7 @@ def run_job(job: dict) -> dict:
 
 def run_batch(jobs: list) -> list:
     """:func:`run_job` on each job, in a fresh Python process that is gone when this returns
-    (with it, the ~1.3 MiB a point that Drake never frees). The records come back through a
+    (with it, the ~0.65 MiB a point that Drake never frees). The records come back through a
     file, as the child's standard output carries the solvers' chatter; the child dies with this
     process. A child that dies returns no records: the batch is lost, raised as RuntimeError."""
     with tempfile.TemporaryDirectory(prefix="limb-mpc-batch-") as folder:
