@@ -29,8 +29,9 @@ Validation is per value, not per point: the number of points is computed (and ca
 is checked once, set alone on the base, naming the first point that has it. A sweep of 100,000
 points thus costs a few validations per key, not 100,000. A point is resolved and validated
 whole in the main process as it is handed to the engine (:meth:`SweepPoint.resolved`), and its
-workers get its typed scenarios; a check above that was the point itself (a sweep of one key)
-is kept for it, so no point is resolved twice. Values that are each valid but clash (a
+workers get its typed scenarios; a check above that was the point itself (a sweep of one key,
+or of one key and others of one value each: ``duration: [1.5]``) is kept for it, so no point is
+resolved twice. Values that are each valid but clash (a
 ``distance`` past the end of a chosen ``link``) make that point's record ``failed``, with the
 same message naming the point and the key path, and the others go on.
 """
@@ -303,18 +304,26 @@ def sweep_points(spec: SweepSpec, force: bool = False) -> list[SweepPoint]:
     caps = None if force else CAPS
     assignments = _assignments(spec)
     context = assignments[0]
-    last = list(context)[-1]
     names: list = []
     checked = {}  # point index -> its variants, when a check set exactly its values in order
     for (key, _), (index, value) in _values_to_check(spec, assignments).items():
         # The value checked is set last, so an error it causes is blamed on it.
         sets = [_set(k, v) for k, v in context.items() if k != key] + [_set(key, value)]
+        # A check of the point's own values is the point: set in its order, as resolved()
+        # would, it is kept for it; an error is still blamed on the value checked, set last.
+        point = assignments[index] == {**context, key: value}
+        ordered = [_set(k, v) for k, v in assignments[index].items()] if point else sets
         try:
-            _, _, resolved = load_and_validate(source, spec.variants, sets, caps=caps)
+            _, _, resolved = load_and_validate(source, spec.variants, ordered, caps=caps)
         except ScenarioError as error:
+            if ordered is not sets:
+                try:
+                    load_and_validate(source, spec.variants, sets, caps=caps)
+                except ScenarioError as blamed:
+                    error = blamed
             raise _point_error(label, index, error) from None
         names = names or [name for name, _, _ in resolved]
-        if key == last and assignments[index] == {**context, key: value}:
+        if point:
             checked[index] = [(name, scenario) for name, scenario, _ in resolved]
     swept = ScenarioSource(source.path, source.data,
                            [v for v in source.variants if v.name in names], source.label)

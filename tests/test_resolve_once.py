@@ -117,6 +117,19 @@ def test_a_sweep_resolves_each_point_once_in_the_main_process(counts, tmp_path):
     assert tallies[("resolutions", "workers")] == 0
 
 
+def test_a_sweep_of_one_varied_key_beside_fixed_ones_resolves_no_point_after_its_check(
+        counts, tmp_path):
+    # The check of each magnitude is the point itself (the duration is every point's): it is
+    # kept for the point, not resolved again as the point is dispatched.
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text("base: case1\ngrid:\n  disturbances[0].magnitude: [2.0, 8.0]\n"
+                     "  duration: [0.2]\nvariants: [known]\n")
+    tallies = counts("sweep", sweep, "--jobs", 2, "--out", tmp_path / "out")
+    # Three checks (each magnitude, the duration), each the base and its variant; no more.
+    assert tallies[("resolutions", "main")] == 3 * (1 + 1)
+    assert tallies[("resolutions", "workers")] == 0
+
+
 def test_a_sweep_on_dask_resolves_nothing_in_its_workers_nor_their_batches(counts, tmp_path):
     pytest.importorskip("dask.distributed")
     sweep = tmp_path / "sweep.yaml"
