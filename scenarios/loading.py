@@ -305,24 +305,42 @@ def _choose(source: ScenarioSource, variants: Sequence[str] | None, where: str) 
     return [v for v in source.variants if v.name in chosen]
 
 
-def _load(path_or_name, variants, sets, validate: bool, caps: WorkCaps | None = CAPS):
+def _load(path_or_name, variants, sets, validate: bool, caps: WorkCaps | None = CAPS,
+          with_base: bool = True):
     sets = _set_arguments(sets)
     _check_sets(sets)
     source = read_scenario(path_or_name)
     where = source.label or str(source.path)
-    base, _ = _resolve_layers(source.data, _set_layers(sets), where, validate=False)
-    name = base.name or source.path.stem
-    if not base.name:  # a given name is checked with the other fields, the stem here
-        check_file_name(where, "name", name)  # a file "...yaml" has the stem ".."
-    base.name = name
+    base = name = None
+    if with_base:
+        base, name = _base(source, sets, where)
+    chosen = _choose(source, variants, where)
+    # The name is the base's; a variant's own scenario carries it too unless its overrides
+    # write the name, so without the base only then is the base resolved for it.
+    if base is None and any("name" in variant.overrides for variant in chosen):
+        base, name = _base(source, sets, where)
     resolved = []
-    for variant in _choose(source, variants, where):
+    for variant in chosen:
         layers = [(f"{where}: variant {variant.name}", list(variant.overrides.items())),
                   *_set_layers(sets)]
         scenario, warnings = _resolve_layers(source.data, layers, where, validate, caps)
+        name = name or _scenario_name(scenario, source, where)
         scenario.name = name
         resolved.append((variant.name, scenario, warnings))
     return source, name, base, resolved
+
+
+def _base(source: ScenarioSource, sets: Sequence[SetArgument], where: str):
+    base, _ = _resolve_layers(source.data, _set_layers(sets), where, validate=False)
+    base.name = _scenario_name(base, source, where)
+    return base, base.name
+
+
+def _scenario_name(scenario: Scenario, source: ScenarioSource, where: str) -> str:
+    name = scenario.name or source.path.stem
+    if not scenario.name:  # a given name is checked with the other fields, the stem here
+        check_file_name(where, "name", name)  # a file "...yaml" has the stem ".."
+    return name
 
 
 def load_scenario(path_or_name, variants: Sequence[str] | None = None, sets: Sequence = ()):
@@ -341,7 +359,7 @@ def load_scenario(path_or_name, variants: Sequence[str] | None = None, sets: Seq
 
 
 def load_and_validate(path_or_name, variants: Sequence[str] | None = None, sets: Sequence = (),
-                      caps: WorkCaps | None = CAPS):
+                      caps: WorkCaps | None = CAPS, with_base: bool = True):
     """:func:`load_scenario`, then :func:`validate_scenario` on every chosen variant.
 
     Returns ``(name, base, [(variant_name, Scenario, warnings), ...])`` with ``base`` the base
@@ -349,6 +367,9 @@ def load_and_validate(path_or_name, variants: Sequence[str] | None = None, sets:
     base, names the variant: ``"<file>: variant known: <key.path>: ..."``; one that a ``--set``
     causes names it: ``"--set duration=-1: duration: ..."``. A variant that asks for more work
     than ``caps`` allow is refused too (:mod:`~limb_mpc.scenarios.work`; None: no caps).
+    With ``with_base=False`` the base is None, not resolved (a sweep's points need only their
+    variants: it is half the work of one variant).
     """
-    _, name, base, resolved = _load(path_or_name, variants, sets, validate=True, caps=caps)
+    _, name, base, resolved = _load(path_or_name, variants, sets, validate=True, caps=caps,
+                                    with_base=with_base)
     return name, base, resolved

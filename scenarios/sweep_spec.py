@@ -108,7 +108,7 @@ class SweepPoint:
                 return [(name, checked[name]) for name in names]
         sets = [_set(key, value) for key, value in self.values.items()]
         try:
-            _, _, resolved = load_and_validate(self.source, names, sets,
+            _, _, resolved = load_and_validate(self.source, names, sets, with_base=False,
                                                caps=None if self.force else CAPS)
         except ScenarioError as error:
             raise _point_error(self.label, self.index, error) from None
@@ -314,11 +314,12 @@ def sweep_points(spec: SweepSpec, force: bool = False) -> list[SweepPoint]:
         point = assignments[index] == {**context, key: value}
         ordered = [_set(k, v) for k, v in assignments[index].items()] if point else sets
         try:
-            _, _, resolved = load_and_validate(source, spec.variants, ordered, caps=caps)
+            _, _, resolved = load_and_validate(source, spec.variants, ordered, caps=caps,
+                                               with_base=False)
         except ScenarioError as error:
             if ordered is not sets:
                 try:
-                    load_and_validate(source, spec.variants, sets, caps=caps)
+                    load_and_validate(source, spec.variants, sets, caps=caps, with_base=False)
                 except ScenarioError as blamed:
                     error = blamed
             raise _point_error(label, index, error) from None

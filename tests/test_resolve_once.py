@@ -113,7 +113,7 @@ def test_a_sweep_resolves_each_point_once_in_the_main_process(counts, tmp_path):
     sweep = tmp_path / "sweep.yaml"
     sweep.write_text("base: case1\ngrid:\n  duration: [0.2, 0.25]\nvariants: [known]\n")
     tallies = counts("sweep", sweep, "--jobs", 2, "--out", tmp_path / "out")
-    assert tallies[("resolutions", "main")] == 2 * (1 + 1)  # per point: its base, its variant
+    assert tallies[("resolutions", "main")] == 2  # per point its variant; it needs no base
     assert tallies[("resolutions", "workers")] == 0
 
 
@@ -125,8 +125,8 @@ def test_a_sweep_of_one_varied_key_beside_fixed_ones_resolves_no_point_after_its
     sweep.write_text("base: case1\ngrid:\n  disturbances[0].magnitude: [2.0, 8.0]\n"
                      "  duration: [0.2]\nvariants: [known]\n")
     tallies = counts("sweep", sweep, "--jobs", 2, "--out", tmp_path / "out")
-    # Three checks (each magnitude, the duration), each the base and its variant; no more.
-    assert tallies[("resolutions", "main")] == 3 * (1 + 1)
+    # Three checks (each magnitude, the duration), each of the variant; no more.
+    assert tallies[("resolutions", "main")] == 3
     assert tallies[("resolutions", "workers")] == 0
 
 
@@ -136,7 +136,7 @@ def test_a_sweep_on_dask_resolves_nothing_in_its_workers_nor_their_batches(count
     sweep.write_text("base: case1\ngrid:\n  duration: [0.2, 0.25]\nvariants: [known]\n")
     # Dask's workers and the fresh process each batch runs in are counted as workers.
     tallies = counts("sweep", sweep, "--scheduler", "local:1", "--out", tmp_path / "out")
-    assert tallies[("resolutions", "main")] == 2 * (1 + 1)
+    assert tallies[("resolutions", "main")] == 2
     assert tallies[("resolutions", "workers")] == 0
 
 
@@ -161,3 +161,25 @@ def test_a_sweep_resolves_each_point_as_it_is_dispatched(tmp_path, monkeypatch):
               progress=lambda done, total, failed, record: events.append(("record", done)))
     assert events == [("resolve", 0), ("record", 1), ("resolve", 1), ("record", 2),
                       ("resolve", 2), ("record", 3)]
+
+
+def test_variants_resolved_without_their_base_are_those_resolved_with_it(tmp_path):
+    """A sweep resolves its points' variants alone (load_and_validate(with_base=False)): the
+    same scenarios, name included, for every bundled scenario, and for a variant that renames
+    its scenario (the name stays the base's)."""
+    from limb_mpc.scenarios import bundled_scenarios
+    from limb_mpc.scenarios.loading import load_and_validate
+    from limb_mpc.scenarios.writing import scenario_data
+
+    renamed = tmp_path / "renamed.yaml"
+    renamed.write_text("name: pushed\nduration: 0.2\n"
+                       "variants:\n  - name: other\n    overrides: {name: elsewhere}\n")
+    sets = [("duration", 0.3)]
+    for source in [*bundled_scenarios(), renamed]:
+        name, base, full = load_and_validate(source, sets=sets)
+        alone_name, alone_base, alone = load_and_validate(source, sets=sets, with_base=False)
+        assert alone_name == name
+        assert [(v, scenario_data(s), w) for v, s, w in alone] == \
+            [(v, scenario_data(s), w) for v, s, w in full], source
+        if source == renamed:
+            assert alone_name == "pushed" and alone_base is not None
