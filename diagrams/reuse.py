@@ -1,5 +1,6 @@
 """What a process that simulates many closed loops builds once: the kernels and the controller's
-problem, handed to every diagram built with the same arguments.
+problem, handed to every diagram built with the same arguments, and whole diagrams, run again
+from a fresh Context.
 
 A sweep's points mostly share the arm and the controller's settings and differ in the push, the
 start or the target. A :class:`BuiltParts` (one per worker process, :mod:`limb_mpc.diagrams.
@@ -18,8 +19,19 @@ problem of its own). Reuse gives the same arrays, to the bit, as building afresh
 are functions of their inputs alone, and a problem holds no memory between updates (each loads
 it afresh; the warm start and the held torque live in the Context) except its torque box and
 strength capacity, which the controller sets back when it takes the problem
-(:class:`~limb_mpc.systems.mpc.ModelPredictiveController`). The LeafSystems themselves are built
-for each diagram: a System belongs to one Diagram.
+(:meth:`~limb_mpc.systems.mpc.ModelPredictiveController.restore_problem`).
+
+A System belongs to one Diagram, so the LeafSystems are built for each diagram, and Drake 1.51
+never frees one written in Python (~0.65 MiB a diagram, limb_mpc.diagrams.pool). Where the
+code allows, the whole diagram is run again instead (:meth:`BuiltParts.diagram`): every value a
+run starts from lives in its Context (tests/test_contexts.py), so a point whose diagram would
+be built from the same arguments, the arm's initial state apart, runs on the diagram of an
+earlier point with a fresh Context holding its own initial state; nothing is built and nothing
+is leaked. That is a sweep of the initial posture, the duration, the integrator's settings or
+the speed bound; a sweep of the push, the target, the arm or the controller's settings builds
+a diagram a point (the disturbance source, the desired posture and the systems hold those as
+built), with the kernels and the problem reused as above. With sensing or an observer the
+initial state is one of the diagram's arguments too (they start from it).
 
 The last :data:`KEPT` parts of each kind are kept, so a sweep that alternates variants (one
 problem each) reuses every one of them.
@@ -33,7 +45,7 @@ from collections import OrderedDict
 
 import numpy as np
 
-from limb_mpc.diagrams.simulation import compile_kernels
+from limb_mpc.diagrams.simulation import build_diagram, compile_kernels
 from limb_mpc.systems.mpc_problem import MpcProblem
 
 __all__ = ["KEPT", "BuiltParts", "part_key"]
@@ -70,12 +82,13 @@ def _canonical(value):
 
 class BuiltParts:
     """The kernels and problems built so far in this process, by their arguments (module
-    docstring). ``built`` and ``reused`` count, by kind (``kernels``, ``problem``), the parts
-    built and those handed out again."""
+    docstring). ``built`` and ``reused`` count, by kind (``kernels``, ``problem``, ``diagram``),
+    the parts built and those handed out again."""
 
     def __init__(self, kept: int = KEPT):
         self.kept = kept
-        self._parts: dict = {"kernels": OrderedDict(), "problem": OrderedDict()}
+        self._parts: dict = {"kernels": OrderedDict(), "problem": OrderedDict(),
+                             "diagram": OrderedDict()}
         self.built = {kind: 0 for kind in self._parts}
         self.reused = {kind: 0 for kind in self._parts}
 
@@ -113,3 +126,22 @@ class BuiltParts:
         return self._get("problem", arguments, lambda: MpcProblem(
             model, settings, measured, known, residual_evaluator=residual_evaluator,
             joint_stops=joint_stops, strength=strength))
+
+    def diagram(self, arguments: dict):
+        """The :class:`~limb_mpc.diagrams.simulation.ArmDiagram` that ``build_diagram(**arguments)``
+        would build (its kernels and problem from this object), or one built before from the
+        same arguments (but ``q0`` and ``v0`` where the diagram does not start from them): the
+        caller sets the arm's state in the Context it makes (module docstring). A diagram handed
+        out again has its problem restored as a fresh one
+        (:meth:`~limb_mpc.systems.mpc.ModelPredictiveController.restore_problem`)."""
+        settings = arguments.get("settings")
+        starts_from_state = settings is not None and (settings.sensing is not None
+                                                       or settings.observer is not None)
+        key = {name: value for name, value in arguments.items()
+               if starts_from_state or name not in ("q0", "v0")}
+        reused = self.reused["diagram"]
+        handles = self._get("diagram", tuple(sorted(key.items())),
+                            lambda: build_diagram(**arguments, parts=self))
+        if self.reused["diagram"] > reused:
+            handles.controller.restore_problem()
+        return handles

@@ -110,7 +110,7 @@ def build_diagram(arm: ArmParameters, q0, v0, qd, vd=None,
 
     ``parts`` (a :class:`limb_mpc.diagrams.reuse.BuiltParts`) hands out the kernels and the
     controller's problem built by an earlier diagram of the same arguments, instead of building
-    them again.
+    them again (:func:`simulate` with ``parts`` runs a whole diagram again where it can).
     """
     n = arm.num_joints
     if model_joint_stops is None and model is None:
@@ -272,11 +272,20 @@ def simulate(arm: ArmParameters, q0, v0, qd, duration: float, vd=None,
     dt = (settings or MpcSettings()).dt
     if not 0 < log_period <= dt:
         raise ValueError(f"log_period: must be in (0, controller dt = {dt}] s, got {log_period}")
-    handles = build_diagram(arm, np.asarray(q0, float), np.asarray(v0, float),
-                            np.asarray(qd, float), vd, disturbances, settings, model,
-                            log_period, solver, desired_times, joint_stops, model_joint_stops,
-                            fatigue, strength, parts)
+    arguments = dict(arm=arm, q0=np.asarray(q0, float), v0=np.asarray(v0, float),
+                     qd=np.asarray(qd, float), vd=vd, disturbances=disturbances,
+                     settings=settings, model=model, log_period=log_period, solver=solver,
+                     desired_times=desired_times, joint_stops=joint_stops,
+                     model_joint_stops=model_joint_stops, fatigue=fatigue, strength=strength)
+    if parts is None or solver is not None:
+        handles = build_diagram(**arguments)
+    else:
+        handles = parts.diagram(arguments)
     simulator = Simulator(handles.diagram)
+    if parts is not None:
+        # A diagram built for an earlier run starts from that run's state: this run's.
+        arm_state = handles.arm.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+        handles.arm.set_state(arm_state, arguments["q0"], arguments["v0"])
     config = simulator_config or default_simulator_config()
     ApplySimulatorConfig(config, simulator)
     if budget is None:

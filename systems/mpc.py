@@ -57,7 +57,7 @@ class ModelPredictiveController(LeafSystem):
     updates (each update loads it afresh), so one controller serves any number of Contexts.
     Passing ``problem`` in shells one already built for the same arguments (a sweep's worker
     builds one for all its points of the same settings, limb_mpc.diagrams.reuse), its torque box
-    and strength capacity set back to the fresh ones.
+    and strength capacity set back to the fresh ones (:meth:`restore_problem`).
     ``model`` is the controller's own arm (the plant's by default, so model mismatch can be
     studied). ``solver`` may be any object with ``Solve(prog, initial_guess, options)`` to inject
     faults in tests. ``residual_evaluator`` is handed to the problem (see :class:`MpcProblem`).
@@ -76,17 +76,15 @@ class ModelPredictiveController(LeafSystem):
                  fatigue_aware: bool = False, strength: Strength | None = None,
                  problem: MpcProblem | None = None):
         super().__init__()
+        given = problem is not None
         if problem is None:
             problem = MpcProblem(model, settings, measured, known, solver, residual_evaluator,
                                  joint_stops=joint_stops, strength=strength)
-        else:
-            # What an earlier run may have narrowed (tiring muscles), as a fresh problem has it.
-            problem.set_torque_limits(model.tau_lower, model.tau_upper)
-            if problem.strength is not None:
-                problem.set_strength_capacity(np.ones(2 * problem.n))
         self.problem = problem
         self.joint_stops = joint_stops
         self.model, self.settings = model, problem.settings  # validated by the problem
+        if given:
+            self.restore_problem()
         settings, n = problem.settings, problem.n
         self.measured, self.known = problem.measured, problem.known
         self.n, self.k, self.dt = n, problem.k, problem.dt
@@ -128,6 +126,14 @@ class ModelPredictiveController(LeafSystem):
                 {self.xd_ticket(), self.time_ticket(), self.estimated_state_port.ticket()})
         self.solver_status_port = self.DeclareStateOutputPort("solver_status", self._status_index)
         self.DeclarePeriodicDiscreteUpdateEvent(self.dt, 0.0, self._update)
+
+    def restore_problem(self) -> None:
+        """Set the problem's torque box and strength capacity back to a fresh problem's: the
+        two things an update leaves in the problem (tiring muscles narrow them), for a problem
+        or a diagram that runs again from the start."""
+        self.problem.set_torque_limits(self.model.tau_lower, self.model.tau_upper)
+        if self.problem.strength is not None:
+            self.problem.set_strength_capacity(np.ones(2 * self.problem.n))
 
     def last_solution(self, context) -> np.ndarray | None:
         """The decision vector the last successful update accepted (None before one)."""

@@ -49,26 +49,50 @@ def test_points_run_on_reused_parts_match_fresh_builds_to_the_bit(solver):
     for label in ("A", "B", "A"):
         _assert_same_arrays(simulate_scenario(scenarios[label], parts=parts), fresh[label],
                             f"{solver}, point {label}")
-    assert parts.built == {"kernels": 1, "problem": 1}
-    assert parts.reused == {"kernels": 2, "problem": 2}
+    # A's diagram runs again for its second run; B's push needs a diagram of its own.
+    assert parts.built == {"kernels": 1, "problem": 1, "diagram": 2}
+    assert parts.reused == {"kernels": 1, "problem": 1, "diagram": 1}
     # The two points really differ, so the comparisons above could fail.
     assert np.max(np.abs(fresh["A"].arrays["q"] - fresh["B"].arrays["q"])) > 1e-3
+
+
+def test_points_of_other_starts_run_again_on_one_diagram_and_match_fresh_builds():
+    """Points that differ in the initial posture alone run on one diagram, each from a fresh
+    Context holding its own start: A, B, A give the arrays of diagrams built for each, to the
+    bit, and nothing is built after the first."""
+    starts = {"A": [1.39623, -0.6108, 0.26179], "B": [1.1, -1.0, 0.1]}
+    scenarios = {label: _scenario("case1", "unknown", duration=0.8, initial_q=start)
+                 for label, start in starts.items()}
+    fresh = {label: simulate_scenario(s) for label, s in scenarios.items()}
+    parts = BuiltParts()
+    for label in ("A", "B", "A"):
+        _assert_same_arrays(simulate_scenario(scenarios[label], parts=parts), fresh[label],
+                            f"point {label}")
+    assert parts.built == {"kernels": 1, "problem": 1, "diagram": 1}
+    assert parts.reused["diagram"] == 2
+    assert np.max(np.abs(fresh["A"].arrays["q"] - fresh["B"].arrays["q"])) > 0.1
 
 
 def test_a_problem_whose_torque_box_tiring_muscles_narrowed_is_handed_on_fresh():
     """hold_fatigue's aware variant narrows the problem's torque box at every update (today's
     strength); its unaware variant shares the problem (the same arm, settings and load) and
-    must see the fresh box again. The 70 N load keeps the torques on the box, so a box left
-    narrowed would change the unaware run."""
+    must see the fresh box again, on a diagram of its own and on that diagram run again. The
+    70 N load keeps the torques on the box, so a box left narrowed would change the unaware
+    run."""
     load = {"duration": 0.5, "disturbances[0]__magnitude": 70.0}
     aware = _scenario("hold_fatigue", "aware", **load)
     unaware = _scenario("hold_fatigue", "unaware", **load)
+    fresh = simulate_scenario(unaware)
     parts = BuiltParts()
     tired = simulate_scenario(aware, parts=parts)
     assert np.min(tired.arrays["capacity"][-1]) < 0.999  # the box was narrowed
-    _assert_same_arrays(simulate_scenario(unaware, parts=parts), simulate_scenario(unaware),
-                        "unaware after aware")
+    _assert_same_arrays(simulate_scenario(unaware, parts=parts), fresh, "unaware after aware")
     assert parts.reused["problem"] == 1
+    # The aware run again narrows the box; the unaware diagram, run again, starts fresh.
+    simulate_scenario(aware, parts=parts)
+    _assert_same_arrays(simulate_scenario(unaware, parts=parts), fresh,
+                        "unaware's diagram again after aware")
+    assert parts.reused["diagram"] == 2
 
 
 def test_a_controller_given_a_problem_sets_its_torque_box_back(limb):
