@@ -33,14 +33,16 @@ def _assert_same_arrays(run, fresh, label: str) -> None:
                                                        fresh.divergence_reason)
 
 
-@pytest.mark.parametrize("solver", ["snopt", "sqp"])
-def test_points_run_on_reused_parts_match_fresh_builds_to_the_bit(solver):
+@pytest.mark.parametrize("solver, variant", [("snopt", "unknown"), ("sqp", "unknown"),
+                                             ("snopt", "known"), ("snopt", "estimated")])
+def test_points_run_on_reused_parts_match_fresh_builds_to_the_bit(solver, variant):
     """Point A, then B, then A again on one BuiltParts: each run's arrays equal those of a
-    diagram built from nothing, so neither the problem nor the kernels carry anything from the
-    point before (a warm start, loaded data, relaxed limits); the problem and the kernels were
-    built once."""
+    diagram built from nothing, so neither the problem nor the kernels nor A's diagram carry
+    anything from the point before (a warm start, loaded data, relaxed limits, the observer's
+    and the sensing's state); with the push unknown to the controller, one problem serves
+    both points."""
     pushes = {"A": 4.0, "B": 14.0}
-    scenarios = {label: _scenario("case1", "unknown", duration=0.8,
+    scenarios = {label: _scenario("case1", variant, duration=0.8,
                                   controller__solver=solver,
                                   **{"disturbances[0]__magnitude": magnitude})
                  for label, magnitude in pushes.items()}
@@ -48,10 +50,12 @@ def test_points_run_on_reused_parts_match_fresh_builds_to_the_bit(solver):
     parts = BuiltParts()
     for label in ("A", "B", "A"):
         _assert_same_arrays(simulate_scenario(scenarios[label], parts=parts), fresh[label],
-                            f"{solver}, point {label}")
+                            f"{solver}, {variant}, point {label}")
     # A's diagram runs again for its second run; B's push needs a diagram of its own.
-    assert parts.built == {"kernels": 1, "problem": 1, "diagram": 2}
-    assert parts.reused == {"kernels": 1, "problem": 1, "diagram": 1}
+    assert (parts.built["diagram"], parts.reused["diagram"]) == (2, 1)
+    if variant != "known":  # a known push is the problem's: one a point
+        assert parts.built == {"kernels": 1, "problem": 1, "diagram": 2}
+        assert parts.reused == {"kernels": 1, "problem": 1, "diagram": 1}
     # The two points really differ, so the comparisons above could fail.
     assert np.max(np.abs(fresh["A"].arrays["q"] - fresh["B"].arrays["q"])) > 1e-3
 
