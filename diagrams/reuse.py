@@ -82,8 +82,8 @@ def _canonical(value):
 
 class BuiltParts:
     """The kernels, problems and diagrams built so far in this process, by their arguments
-    (module docstring). ``built`` and ``reused`` count, by kind (``kernels``, ``problem``, ``diagram``),
-    the parts built and those handed out again."""
+    (module docstring). ``built`` and ``reused`` count, by kind (``kernels``, ``problem``,
+    ``diagram``), the parts built and those handed out again."""
 
     def __init__(self, kept: int = KEPT):
         self.kept = kept
