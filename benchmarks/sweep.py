@@ -10,7 +10,7 @@ workers (each started inside the timing: its start-up is part of the cost). Each
 points per hour are given for the whole sweep (from ``run_sweep`` called to returned: the
 points' validation and resolution, the engine's start and the results written) and after its
 first record (from the first record to the last: the rate of a long sweep, whose start-up is
-spread over its points). The per-point overhead is a one-worker engine's time per point less
+spread over its points; not for Dask, whose batches' records come back together). The per-point overhead is a one-worker engine's time per point less
 the direct loop's. Prints a table and writes benchmarks/results/sweep.json (``--out``).
 
 ``--reuse`` runs the points in this process, alternately on fresh parts (every point builds its
@@ -277,7 +277,8 @@ def main(argv=None) -> None:
             else:
                 seconds, recording = _engine(spec, tmp / key, scheduler,
                                              jobs if scheduler is None else 1)
-                steady = (args.points - 1) / recording * 3600
+                # A Dask batch's records come back together: no rate between them.
+                steady = (args.points - 1) / recording * 3600 if scheduler is None else None
             per_point = seconds / args.points
             overhead = (per_point - direct / args.points) * 1e3 if jobs == 1 else None
             results["engines"][label] = {
