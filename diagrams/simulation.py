@@ -89,7 +89,7 @@ def build_diagram(arm: ArmParameters, q0, v0, qd, vd=None,
                   joint_stops: JointStops | None = None,
                   model_joint_stops: JointStops | None = None,
                   fatigue: FatigueParameters | None = None,
-                  strength: Strength | None = None) -> ArmDiagram:
+                  strength: Strength | None = None, parts=None) -> ArmDiagram:
     """The closed loop of thesis Figure 1, every subsystem and port named.
 
     ``qd`` is the desired posture (n,), or with ``desired_times`` (K,) s a reaching task: the
@@ -107,6 +107,10 @@ def build_diagram(arm: ArmParameters, q0, v0, qd, vd=None,
     their capacity to the controller too. ``strength`` (systems.strength) is the muscles'
     fresh strength at each angle and speed (None: the torque box); with it the plant applies at
     most that, tiring or not, and the controller bounds every predicted torque by it.
+
+    ``parts`` (a :class:`limb_mpc.diagrams.reuse.BuiltParts`) hands out the kernels and the
+    controller's problem built by an earlier diagram of the same arguments, instead of building
+    them again (:func:`simulate` with ``parts`` runs a whole diagram again where it can).
     """
     n = arm.num_joints
     if model_joint_stops is None and model is None:
@@ -115,7 +119,13 @@ def build_diagram(arm: ArmParameters, q0, v0, qd, vd=None,
     settings = settings or MpcSettings()
     builder = DiagramBuilder()
     source = DisturbanceSource(disturbances, arm)  # validates them first
-    compiled = compile_kernels(arm, source, settings, model)
+    if parts is None:
+        compiled, problem = compile_kernels(arm, source, settings, model), None
+    else:
+        compiled = parts.kernels(arm, source, settings, model)
+        problem = None if solver is not None else parts.problem(
+            model or arm, settings, source.measured_disturbances, source.known_disturbances,
+            compiled.residual, model_joint_stops, strength)
     plant = builder.AddNamedSystem("arm", RecursiveLagrangianArm(
         arm, np.concatenate([q0, v0]), kernels=compiled, joint_stops=joint_stops,
         strength_limited=fatigue is not None or strength is not None, strength=strength))
@@ -124,7 +134,7 @@ def build_diagram(arm: ArmParameters, q0, v0, qd, vd=None,
         model or arm, settings, measured=source.measured_disturbances,
         known=source.known_disturbances, solver=solver, residual_evaluator=compiled.residual,
         joint_stops=model_joint_stops, fatigue_aware=fatigue is not None and fatigue.aware,
-        strength=strength))
+        strength=strength, problem=problem))
     if desired_times is None:
         desired = builder.AddNamedSystem(
             "desired_state", ConstantVectorSource(np.concatenate([qd, vd]).astype(float)))
@@ -232,7 +242,7 @@ def simulate(arm: ArmParameters, q0, v0, qd, duration: float, vd=None,
              model_joint_stops: JointStops | None = None,
              fatigue: FatigueParameters | None = None,
              strength: Strength | None = None, progress=None,
-             budget=None) -> SimulationResult:
+             budget=None, parts=None) -> SimulationResult:
     """Run the closed loop for ``duration`` seconds and return the logged arrays.
 
     The plant is integrated by the Drake Simulator with error control (``simulator_config``,
@@ -248,7 +258,7 @@ def simulate(arm: ArmParameters, q0, v0, qd, duration: float, vd=None,
     (:class:`UnreachableTargetWarning`, naming the joint, the value and the limits). With
     ``desired_times`` (K,) s, ``qd`` (K, n) are the postures of a reaching task, each active
     from its time on (see :func:`build_diagram`, which also says what ``joint_stops``,
-    ``model_joint_stops``, ``fatigue`` and ``strength`` are).
+    ``model_joint_stops``, ``fatigue``, ``strength`` and ``parts`` are).
 
     ``progress(simulated_s, wall_s)``, if given, is called from the Simulator's monitor every
     :data:`PROGRESS_PERIOD_S` of wall time, and once at the end; it only watches, so the
@@ -262,11 +272,20 @@ def simulate(arm: ArmParameters, q0, v0, qd, duration: float, vd=None,
     dt = (settings or MpcSettings()).dt
     if not 0 < log_period <= dt:
         raise ValueError(f"log_period: must be in (0, controller dt = {dt}] s, got {log_period}")
-    handles = build_diagram(arm, np.asarray(q0, float), np.asarray(v0, float),
-                            np.asarray(qd, float), vd, disturbances, settings, model,
-                            log_period, solver, desired_times, joint_stops, model_joint_stops,
-                            fatigue, strength)
+    arguments = dict(arm=arm, q0=np.asarray(q0, float), v0=np.asarray(v0, float),
+                     qd=np.asarray(qd, float), vd=vd, disturbances=disturbances,
+                     settings=settings, model=model, log_period=log_period, solver=solver,
+                     desired_times=desired_times, joint_stops=joint_stops,
+                     model_joint_stops=model_joint_stops, fatigue=fatigue, strength=strength)
+    if parts is None or solver is not None:
+        handles = build_diagram(**arguments)
+    else:
+        handles = parts.diagram(arguments)
     simulator = Simulator(handles.diagram)
+    if parts is not None:
+        # A diagram built for an earlier run starts from that run's state: this run's.
+        arm_state = handles.arm.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+        handles.arm.set_state(arm_state, arguments["q0"], arguments["v0"])
     config = simulator_config or default_simulator_config()
     ApplySimulatorConfig(config, simulator)
     if budget is None:
