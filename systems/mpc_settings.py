@@ -150,6 +150,9 @@ class MpcSettings:
 def _is_whole(value) -> bool:
     """Whether ``value`` is a whole number (1, 3.0), so that int() of it neither fails (inf,
     nan, text) nor rounds."""
-    return (isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-            and math.isfinite(value) and int(value) == value)
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        return False
+    if isinstance(value, numbers.Integral):  # math.isfinite cannot take an int past 1e308
+        return True
+    return math.isfinite(value) and int(value) == value
 

@@ -227,6 +227,12 @@ CASES = [
         key_path="controller.dt", problem="must be > 0 s", value="-0.05"),
     bad("window_steps negative", [("  window_steps: 2 ", "  window_steps: -1 ")],
         key_path="controller.window_steps", problem="must be an integer in 1..200", value="-1"),
+    # An integer past a float's range (found by the random cases below: math.isfinite of it
+    # raised OverflowError, an internal error).
+    bad("window_steps past a float",
+        [("  window_steps: 2 ", "  window_steps: 1" + "0" * 400 + " ")],
+        key_path="controller.window_steps", problem="must be an integer in 1..200",
+        value="1" + "0" * 400),
     bad("weight negative", [("  w2: [10.0]", "  w2: [10.0, -1.0, 10.0]")],
         key_path="controller.w2[1]", problem="must be >= 0", value="-1.0"),
     bad("weights all zero", [("  w1: [3282.806]", "  w1: [0.0]"), ("  w2: [10.0]", "  w2: [0]"),
