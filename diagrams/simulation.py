@@ -1,5 +1,6 @@
 """Wire the arm, the disturbances and the controller in a DiagramBuilder and run them headless."""
 
+import math
 import time
 import warnings
 from dataclasses import dataclass
@@ -25,7 +26,7 @@ from limb_mpc.systems.sensing import SensedState
 from limb_mpc.systems.strength import Strength
 
 __all__ = ["ArmDiagram", "SimulationResult", "UnreachableTargetWarning", "unreachable_targets",
-           "PROGRESS_PERIOD_S", "build_diagram", "compile_kernels", "simulate"]
+           "PROGRESS_PERIOD_S", "build_diagram", "compile_kernels", "simulate", "state_divergence"]
 
 # A simulation's ``progress`` is called at most this often (s of wall time): often enough for
 # a line that moves, rare enough to cost nothing beside the integrator's steps.
@@ -118,7 +119,8 @@ def build_diagram(arm: ArmParameters, q0, v0, qd, vd=None,
     compiled = compile_kernels(arm, source, settings, model)
     plant = builder.AddNamedSystem("arm", RecursiveLagrangianArm(
         arm, np.concatenate([q0, v0]), kernels=compiled, joint_stops=joint_stops,
-        strength_limited=fatigue is not None or strength is not None, strength=strength))
+        strength_limited=fatigue is not None or strength is not None, strength=strength,
+        pushes=source.applied_forces))
     builder.AddNamedSystem("disturbances", source)
     controller = builder.AddNamedSystem("controller", ModelPredictiveController(
         model or arm, settings, measured=source.measured_disturbances,
@@ -131,7 +133,8 @@ def build_diagram(arm: ArmParameters, q0, v0, qd, vd=None,
     else:
         desired = builder.AddNamedSystem(
             "desired_state", DesiredStateSchedule(desired_times, qd, vd))
-    builder.Connect(source.GetOutputPort("applied_force"), plant.applied_force_port)
+    # The arm reads the pushes from the source directly (pushes= above), not through its
+    # applied_force port: they are functions of time alone, needed at every integrator stage.
     sensed = plant.state_port
     if controller.settings.sensing is not None:
         # What the controller and its observer see: the state, delayed and noisy.
@@ -223,6 +226,21 @@ def unreachable_targets(arm: ArmParameters, qd, name: str = "qd") -> list[str]:
             if not lower <= value <= upper]
 
 
+def state_divergence(state: list[float], n: int, max_speed: float) -> str:
+    """Why the arm's state ``[q, v]`` (2n floats) ends a run: ``"non-finite state"``, or
+    ``"joint speed above {max_speed} rad/s"``; "" if neither. :func:`simulate` asks after every
+    integrator step, so the common case is decided on Python floats (numpy's reductions cost
+    more on 2n entries): a finite sum means finite entries."""
+    if math.isfinite(sum(state)) and max(map(abs, state[n:])) <= max_speed:
+        return ""
+    x = np.asarray(state, dtype=float)
+    if not np.isfinite(x).all():
+        return "non-finite state"
+    if np.abs(x[n:]).max() > max_speed:
+        return f"joint speed above {max_speed} rad/s"
+    return ""  # finite entries whose sum overflows
+
+
 def simulate(arm: ArmParameters, q0, v0, qd, duration: float, vd=None,
              disturbances: Sequence[Disturbance] = (), settings: MpcSettings | None = None,
              model: ArmParameters | None = None,
@@ -281,6 +299,7 @@ def simulate(arm: ArmParameters, q0, v0, qd, duration: float, vd=None,
     # The monitor runs after every integrator step, always on the simulator's own context:
     # find the arm's subcontext once.
     arm_context = handles.arm.GetMyContextFromRoot(simulator.get_context())
+    succeeded = EventStatus.Succeeded()
 
     def monitor(root_context):
         if progress is not None:
@@ -288,12 +307,11 @@ def simulate(arm: ArmParameters, q0, v0, qd, duration: float, vd=None,
             if now - reported[0] >= PROGRESS_PERIOD_S:
                 reported[0] = now
                 progress(root_context.get_time(), now - start)
-        x = arm_context.get_continuous_state_vector().CopyToVector()
         calls[0] += 1
-        if not np.isfinite(x).all():
-            divergence["reason"] = "non-finite state"
-        elif np.abs(x[n:]).max() > max_speed:
-            divergence["reason"] = f"joint speed above {max_speed} rad/s"
+        reason = state_divergence(
+            arm_context.get_continuous_state_vector().CopyToVector().tolist(), n, max_speed)
+        if reason:
+            divergence["reason"] = reason
         elif calls[0] > budget.integrator_steps:
             divergence["reason"] = (
                 f"integrator took more than {budget.integrator_steps} steps (the run's budget: "
@@ -302,7 +320,7 @@ def simulate(arm: ArmParameters, q0, v0, qd, duration: float, vd=None,
             divergence["reason"] = (f"run took more than {budget.wall_time_s:g} s of wall time "
                                     f"(the run's budget)")
         else:
-            return EventStatus.Succeeded()
+            return succeeded
         divergence["time"] = root_context.get_time()
         return EventStatus.ReachedTermination(handles.arm, divergence["reason"])
 

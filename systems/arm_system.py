@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Callable, Sequence
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from limb_mpc.systems import dynamics
+from limb_mpc.systems.dynamics import PointForce
 from limb_mpc.systems.arm_parameters import ArmParameters
 from limb_mpc.systems.fatigue_system import fresh_strength
 from limb_mpc.systems.joint_stops import JointStops, passive_moment
@@ -53,13 +56,22 @@ class RecursiveLagrangianArm(LeafSystem):
     times the residual capacity of each direction read from the extra input ``capacity`` (2n,
     positive-direction pools then negative ones), which must then be connected (a constant 1
     for fresh muscles).
+
+    ``pushes`` (a function of time, or None) gives more forces of the kind ``applied_force``
+    takes, acting after the port's: a diagram whose pushes are functions of time alone
+    (:meth:`~limb_mpc.systems.disturbances.DisturbanceSource.applied_forces`, which
+    ``build_diagram`` passes) hands them over here, because the integrator evaluates the
+    derivatives at ~750 stages per simulated second and an abstract port costs a few
+    microseconds at each, about a third of the whole call.
     """
 
     def __init__(self, params: ArmParameters, initial_state=None,
                  kernels: DiagramKernels | None = None, joint_stops: JointStops | None = None,
-                 strength_limited: bool = False, strength: Strength | None = None):
+                 strength_limited: bool = False, strength: Strength | None = None,
+                 pushes: Callable[[float], Sequence[PointForce]] | None = None):
         super().__init__()
         self.params = params
+        self._pushes = pushes
         self.joint_stops = joint_stops
         self.strength = strength
         # A push on a link without a Jacobian kernel is mapped by dynamics.generalized_force.
@@ -98,16 +110,20 @@ class RecursiveLagrangianArm(LeafSystem):
             force = self.applied_torque(q, x[n:], force, self.capacity_port.Eval(context))
         if self.generalized_force_port.HasValue(context):
             force = force + self.generalized_force_port.Eval(context)
-        if self.applied_force_port.HasValue(context):
-            unexpected = []
-            for point_force in self.applied_force_port.Eval(context):
-                jacobian = self._point_jacobians.get(point_force.link)
-                if jacobian is None:
-                    unexpected.append(point_force)
-                else:
-                    force = force + jacobian(q, point_force.point).T @ point_force.force
-            if unexpected:
-                force = force + dynamics.generalized_force(self.params, q, unexpected)
+        point_forces = (self.applied_force_port.Eval(context)
+                        if self.applied_force_port.HasValue(context) else [])
+        if self._pushes is not None:
+            pushes = self._pushes(context.get_time())
+            point_forces = point_forces + pushes if point_forces else pushes
+        unexpected = None
+        for point_force in point_forces:
+            jacobian = self._point_jacobians.get(point_force.link)
+            if jacobian is None:
+                unexpected = (unexpected or []) + [point_force]
+            else:
+                force = force + jacobian(q, point_force.point).T @ point_force.force
+        if unexpected:
+            force = force + dynamics.generalized_force(self.params, q, unexpected)
         stops = self.joint_stops
         if stops is not None and not stops.inside(q):
             force = force + passive_moment(stops, q, x[n:])

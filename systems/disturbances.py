@@ -45,6 +45,7 @@ controller that averages over its whole 0.1 s window (k = 2) sees nothing either
 helps only when previewed per step.
 """
 
+import bisect
 import dataclasses
 import math
 import numbers
@@ -353,8 +354,11 @@ class DisturbanceSource(LeafSystem):
                   if d.profile == "constant" else None,
                   int(d.link), tuple(d.local_point(params).tolist()), d.unit_direction())
             for d in self._disturbances]
-        self._active: tuple[bool, ...] | None = None
-        self._active_forces: list[PointForce] = []
+        # Every window's start and end, sorted: the times where the active pushes change.
+        self._window_edges = sorted({push.start for push in self._pushes}
+                                   | {push.end for push in self._pushes})
+        # The last applied_forces list and forces vector, each with the interval it holds for.
+        self._reused_forces = self._reused_stack = _Reused(math.inf, -math.inf, None)
         self._measured = [d for d in self._disturbances if d.kind == "measured"]
         self._known = [d for d in self._disturbances if d.kind == "known"]
         depends_on_time = {self.time_ticket()}
@@ -383,28 +387,50 @@ class DisturbanceSource(LeafSystem):
         """The ``known`` disturbances, in order, for the controller to preview."""
         return list(self._known)
 
-    def _calc_applied_force(self, context, output) -> None:
-        t = context.get_time()
-        active = tuple(push.start <= t < push.end for push in self._pushes)
-        if active == self._active and all(
-                push.constant is not None for push, on in zip(self._pushes, active) if on):
-            # Constant pushes only: the list of the last call, unchanged (most calls: outside
-            # every window the list is empty).
-            output.set_value(self._active_forces)
-            return
+    def applied_forces(self, t: float) -> list[PointForce]:
+        """What the ``applied_force`` port gives at time ``t``: the disturbances whose window
+        contains ``t``, in order, as PointForces. The arm of :func:`~limb_mpc.diagrams.
+        simulation.build_diagram` calls this at every integrator stage instead of evaluating
+        the port (``RecursiveLagrangianArm``'s ``pushes``); the list may be the one returned
+        before, so it must not be changed."""
+        reused = self._reused_forces
+        if reused.start <= t < reused.end:
+            return reused.value
+        active = [push for push in self._pushes if push.start <= t < push.end]
         forces = [push.constant if push.constant is not None
                   else PointForce(push.link, push.point,
                                   tuple((force_magnitude(push.disturbance, t)
                                          * push.direction).tolist()))
-                  for push, on in zip(self._pushes, active) if on]
-        self._active, self._active_forces = active, forces
-        output.set_value(forces)
+                  for push in active]
+        self._reused_forces = self._steady_interval(t, active, forces)
+        return forces
+
+    def _steady_interval(self, t: float, active, value) -> "_Reused":
+        """``value`` (a function of time alone) kept for the interval between the two window
+        ends around ``t``, where the same pushes act: while all of them are constant it is the
+        same there (most calls: outside every window nothing acts). With a sinusoid acting,
+        kept for ``t`` alone."""
+        if any(push.constant is None for push in active):
+            return _Reused(t, t, value)
+        index = bisect.bisect_right(self._window_edges, t)
+        start = self._window_edges[index - 1] if index else -math.inf
+        end = self._window_edges[index] if index < len(self._window_edges) else math.inf
+        return _Reused(start, end, value)
+
+    def _calc_applied_force(self, context, output) -> None:
+        output.set_value(self.applied_forces(context.get_time()))
 
     def _calc_measured_disturbance(self, context, output) -> None:
         output.SetFromVector(_stacked_forces(self._measured, context.get_time()))
 
     def _calc_forces(self, context, output) -> None:
-        output.SetFromVector(_stacked_forces(self._disturbances, context.get_time()))
+        t = context.get_time()
+        reused = self._reused_stack
+        if not reused.start <= t < reused.end:
+            reused = self._reused_stack = self._steady_interval(
+                t, [push for push in self._pushes if push.start <= t < push.end],
+                _stacked_forces(self._disturbances, t))
+        output.SetFromVector(reused.value)
 
 
 @dataclass(frozen=True)
@@ -419,6 +445,15 @@ class _Push:
     link: int
     point: tuple[float, float, float]
     direction: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Reused:
+    """A value of :class:`DisturbanceSource` that holds for ``start <= t < end``."""
+
+    start: float
+    end: float
+    value: object
 
 
 def _stacked_forces(disturbances: Sequence[Disturbance], t: float) -> np.ndarray:

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import SimulatorConfig
 
-from limb_mpc.diagrams.simulation import UnreachableTargetWarning, build_diagram, simulate
+from limb_mpc.diagrams.simulation import (UnreachableTargetWarning, build_diagram, simulate,
+                                          state_divergence)
 from limb_mpc.systems.disturbances import Disturbance
 from limb_mpc.systems.mpc import MpcSettings
 from limb_mpc.systems.mpc_status import SolverStatus
@@ -133,6 +134,23 @@ def test_a_plant_that_blows_up_is_stopped_and_marked_diverged(limb, q0):
     assert "speed" in result.divergence_reason
     assert result.t[-1] <= result.diverged_at + 1e-9
     assert np.all(np.isfinite(result.q))
+
+
+@pytest.mark.parametrize("state, reason", [
+    ([0.1, -0.2, 3.0, -4.0], ""),
+    ([0.1, -0.2, 5.0, -4.0], ""),  # at the bound is not above it
+    ([0.1, -0.2, 5.0000001, 0.0], "joint speed above 5.0 rad/s"),
+    ([0.1, -0.2, 0.0, -7.0], "joint speed above 5.0 rad/s"),
+    ([float("nan"), 0.0, 0.0, 0.0], "non-finite state"),
+    ([0.0, 0.0, float("nan"), 0.0], "non-finite state"),
+    ([0.0, float("-inf"), 0.0, 0.0], "non-finite state"),
+    ([0.0, 0.0, float("inf"), float("-inf")], "non-finite state"),  # the sum is NaN
+    ([1e308, 1e308, 0.0, 0.0], ""),  # finite, though the sum overflows
+    ([1e308, 1e308, 0.0, 9.0], "joint speed above 5.0 rad/s"),
+])
+def test_state_divergence_names_a_non_finite_or_too_fast_state(state, reason):
+    """What simulate's monitor checks after every integrator step, for n = 2, max 5 rad/s."""
+    assert state_divergence(state, 2, 5.0) == reason
 
 
 def test_simulate_warns_of_a_desired_angle_outside_the_joint_limits(limb, q0):

@@ -357,6 +357,56 @@ def test_applied_force_follows_time_back_and_forth_on_one_context(source):
             np.testing.assert_allclose(p.force, expected_force(i, t), atol=1e-12)
 
 
+def test_applied_forces_is_what_the_applied_force_port_gives_back_and_forth(source):
+    """The arm of build_diagram calls applied_forces(t) at every stage instead of the port:
+    the same list at each time, whatever the order the times come in (the source keeps a list
+    of constant pushes for the interval it holds for)."""
+    times = SAMPLE_TIMES + SAMPLE_TIMES[::-1] + [0.1, 0.2, 0.1999999, 2.0, 1.9999999, 2.5,
+                                                 4.4999999, 4.5, 0.0, 3.0, 6.0, 0.3, 0.2999]
+    for t in times:
+        context = source.CreateDefaultContext()
+        context.SetTime(t)
+        port = source.GetOutputPort("applied_force").Eval(context)
+        direct = source.applied_forces(t)
+        active = [i for i, (start, end) in enumerate(
+            [(0.4, 4.5), (0.2, 1.0), (0.5, 0.8), (0.0, 0.3), (0.6, 2.0)]) if start <= t < end]
+        assert [(p.link, p.point) for p in direct] == [expected_point(i) for i in active]
+        assert [(p.link, p.point, p.force) for p in direct] == [
+            (p.link, p.point, p.force) for p in port]
+        for p, i in zip(direct, active):
+            np.testing.assert_allclose(p.force, expected_force(i, t), atol=1e-12)
+
+
+def test_constant_pushes_change_exactly_at_their_window_edges(limb):
+    """Two constant pushes, [0.4, 1.0) and [0.7, 4.5): just before, at and after each edge, in
+    both directions, the list holds exactly the pushes whose window contains t."""
+    windows = [(0.4, 1.0), (0.7, 4.5)]
+    source = DisturbanceSource([Disturbance(magnitude=1.0 + i, link=1, distance=0.1,
+                                            start=start, end=end)
+                                for i, (start, end) in enumerate(windows)], limb)
+    edges = [0.4, 0.7, 1.0, 4.5]
+    times = [t + d for t in edges for d in (-1e-12, 0.0, 1e-12)] + [-1.0, 0.55, 2.0, 9.0]
+    for t in times + times[::-1]:
+        magnitudes = [p.force[1] for p in source.applied_forces(t)]
+        assert magnitudes == pytest.approx([1.0 + i for i, (start, end) in enumerate(windows)
+                                            if start <= t < end], abs=1e-12), t
+        context = source.CreateDefaultContext()
+        context.SetTime(t)
+        stacked = source.GetOutputPort("forces").Eval(context)
+        assert stacked[[1, 4]] == pytest.approx(
+            [1.0 + i if start <= t < end else 0.0 for i, (start, end) in enumerate(windows)],
+            abs=1e-12), t
+
+
+def test_forces_port_follows_time_back_and_forth_on_one_context(source):
+    context = source.CreateDefaultContext()
+    for t in SAMPLE_TIMES + SAMPLE_TIMES[::-1] + [2.5, 2.6, 0.1, 0.45, 4.4, 0.05, 6.0, 0.0]:
+        context.SetTime(t)
+        expected = np.concatenate([expected_force(i, t) for i in range(5)])
+        np.testing.assert_allclose(source.GetOutputPort("forces").Eval(context), expected,
+                                   atol=1e-12)
+
+
 def test_applied_force_drives_the_arm_as_the_sum_of_jacobian_transposed_forces(source, limb, q0):
     context = source.CreateDefaultContext()
     context.SetTime(0.7)  # disturbances 0, 1, 2 and 4 act

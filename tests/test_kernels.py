@@ -207,3 +207,44 @@ def test_the_arm_derivative_with_an_expected_push_equals_multibody_plant():
     expected = reference.forward_dynamics(
         state["q"], state["v"], tau + reference.generalized_force(state["q"], [push]))
     assert np.max(np.abs(vdot - expected)) < 1e-9 * (1.0 + np.max(np.abs(expected)))
+
+
+def test_the_arm_derivative_with_pushes_from_a_function_of_time_equals_multibody_plant():
+    """Pushes handed to the plant as a function of time (build_diagram's route) act at the
+    times that function gives them, on top of the applied_force port's, on a link with a
+    compiled Jacobian and on one without: MultibodyPlant's forward dynamics under the same
+    torque and the pushes acting at each time."""
+    from pydrake.common.value import AbstractValue
+
+    from limb_mpc.systems.arm_system import RecursiveLagrangianArm
+
+    params = ArmParameters.spatial_arm_7dof()
+    on_port = dynamics.PointForce(5, (0.0, -0.12, 0.01), (1.0, 8.0, 6.0))
+    timed = [dynamics.PointForce(5, (0.0, -0.05, 0.0), (-3.0, 0.0, 2.0)),
+             dynamics.PointForce(3, (0.0, 0.0, 0.02), (0.0, 0.0, -5.0))]  # no kernel: numpy
+
+    def pushes(t):
+        return timed if 0.2 <= t < 0.5 else []
+
+    reference = PlantOracle(params)
+    state = _states(params, 1, seed=16)[0]
+    tau = np.linspace(-2.0, 2.0, 7)
+    compiled = kernels.compile_for(params, [(5, on_port.point), (5, timed[0].point)],
+                                   backend="compiled")
+    assert 3 not in compiled.point_jacobians
+    arm = RecursiveLagrangianArm(params, np.concatenate([state["q"], state["v"]]), compiled,
+                                 pushes=pushes)
+    derivatives = arm.AllocateTimeDerivatives()
+    for with_port in (False, True):
+        context = arm.CreateDefaultContext()
+        arm.actuation_port.FixValue(context, tau)
+        if with_port:
+            arm.applied_force_port.FixValue(context, AbstractValue.Make([on_port]))
+        for t in (0.1, 0.3, 0.5):
+            context.SetTime(t)
+            arm.CalcTimeDerivatives(context, derivatives)
+            vdot = derivatives.CopyToVector()[7:]
+            acting = ([on_port] if with_port else []) + list(pushes(t))
+            expected = reference.forward_dynamics(
+                state["q"], state["v"], tau + reference.generalized_force(state["q"], acting))
+            assert np.max(np.abs(vdot - expected)) < 1e-9 * (1.0 + np.max(np.abs(expected)))
