@@ -139,9 +139,11 @@ class ModelPredictiveController(LeafSystem):
         x = self._compensated_state(context, self.estimated_state_port.Eval(context))
         desired = self.desired_state_port.Eval(context)
         solved_before = context.get_discrete_state(self._solved_index).get_value()[0] > 0
-        last_torque = np.clip(context.get_discrete_state(self._torque_index).get_value(),
-                              self.model.tau_lower, self.model.tau_upper)
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(desired))):
+        # np.minimum/np.maximum: np.clip's checks cost more than the clipping on n entries.
+        last_torque = np.minimum(np.maximum(
+            context.get_discrete_state(self._torque_index).get_value(), self.model.tau_lower),
+            self.model.tau_upper)
+        if not (np.isfinite(x).all() and np.isfinite(desired).all()):
             # A broken measurement is not solved on: hold the last torque and record it.
             self._write(discrete_state, UpdateOutcome.held(last_torque), x, t)
             return

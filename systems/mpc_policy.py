@@ -28,6 +28,10 @@ if TYPE_CHECKING:
 
 __all__ = ["UpdateOutcome", "solve_with_retries"]
 
+# The columns a status row fills, in SolverStatus order (listing the enum costs more than
+# filling the row, once per update).
+_STATUS_COLUMNS = np.array(list(SolverStatus))
+
 
 class RetriedProblem(Protocol):
     def solve(self, guess: np.ndarray, relax_limits: bool = False) -> "SolveOutcome": ...
@@ -57,9 +61,9 @@ class UpdateOutcome:
     def status_row(self, time: float) -> np.ndarray:
         """The update's row of :class:`SolverStatus` columns at simulation time ``time``."""
         row = np.full(SolverStatus.SIZE, np.nan)
-        row[list(SolverStatus)] = (float(self.success), self.solve_time, self.objective,
-                                   self.iterations, int(self.attempt), self.solver_code,
-                                   self.failures, time)
+        row[_STATUS_COLUMNS] = (float(self.success), self.solve_time, self.objective,
+                                self.iterations, int(self.attempt), self.solver_code,
+                                self.failures, time)
         return row
 
 
