@@ -104,10 +104,10 @@ class RecursiveLagrangianArm(LeafSystem):
         # reused in place for [v, vdot], and each optional port evaluated only if it has a value.
         x = context.get_continuous_state_vector().CopyToVector()
         n = self._num_joints
-        q = x[:n]
+        q, v = x[:n], x[n:]
         force = self.actuation_port.Eval(context)
         if self.capacity_port is not None:
-            force = self.applied_torque(q, x[n:], force, self.capacity_port.Eval(context))
+            force = self.applied_torque(q, v, force, self.capacity_port.Eval(context))
         if self.generalized_force_port.HasValue(context):
             force = force + self.generalized_force_port.Eval(context)
         point_forces = (self.applied_force_port.Eval(context)
@@ -121,13 +121,14 @@ class RecursiveLagrangianArm(LeafSystem):
             if jacobian is None:
                 unexpected = (unexpected or []) + [point_force]
             else:
-                force = force + jacobian(q, point_force.point).T @ point_force.force
+                # ndarray.dot: the same product as @ at half its dispatch cost.
+                force = force + jacobian(q, point_force.point).T.dot(point_force.force)
         if unexpected:
             force = force + dynamics.generalized_force(self.params, q, unexpected)
         stops = self.joint_stops
         if stops is not None and not stops.inside(q):
-            force = force + passive_moment(stops, q, x[n:])
-        x[:n], x[n:] = x[n:], self._forward_dynamics(q, x[n:], force)
+            force = force + passive_moment(stops, q, v)
+        x[:n], x[n:] = v, self._forward_dynamics(q, v, force)
         derivatives.SetFromVector(x)
 
     def applied_torque(self, q, v, demanded, capacity=None) -> np.ndarray:
