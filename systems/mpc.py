@@ -131,8 +131,8 @@ class ModelPredictiveController(LeafSystem):
         if self._delay:
             history = context.get_discrete_state(self._history_index).get_value()
             torque = discrete_state.get_vector(self._torque_index).get_value()
-            discrete_state.get_mutable_vector(self._history_index).SetFromVector(
-                np.concatenate([history[self.n:], torque]))
+            discrete_state.set_value(self._history_index,
+                                     np.concatenate([history[self.n:], torque]))
 
     def _solve_update(self, context, discrete_state) -> None:
         n, problem, t = self.n, self.problem, context.get_time()
@@ -176,16 +176,17 @@ class ModelPredictiveController(LeafSystem):
         self._write(discrete_state, outcome, x, t)
 
     def _write(self, discrete_state, outcome: UpdateOutcome, x, t: float) -> None:
+        # DiscreteValues.set_value: one call, a fifth of get_mutable_vector + SetFromVector.
         n = self.n
-        discrete_state.get_mutable_vector(self._torque_index).SetFromVector(outcome.torque)
-        discrete_state.get_mutable_vector(self._status_index).SetFromVector(outcome.status_row(t))
+        discrete_state.set_value(self._torque_index, outcome.torque)
+        discrete_state.set_value(self._status_index, outcome.status_row(t))
         if outcome.solution is None:
             # No plan to follow: the quick action rests.
-            discrete_state.get_mutable_vector(self._plan_index).SetFromVector(np.zeros(3 * n + 2))
+            discrete_state.set_value(self._plan_index, np.zeros(3 * n + 2))
             return
-        discrete_state.get_mutable_vector(self._guess_index).SetFromVector(outcome.solution)
-        discrete_state.get_mutable_vector(self._solved_index).SetFromVector([1.0])
-        discrete_state.get_mutable_vector(self._plan_index).SetFromVector(np.concatenate(
+        discrete_state.set_value(self._guess_index, outcome.solution)
+        discrete_state.set_value(self._solved_index, [1.0])
+        discrete_state.set_value(self._plan_index, np.concatenate(
             [x[:n], x[n:], outcome.solution[self.problem.layout.a[0]], [t, 1.0]]))
 
     def _compensated_state(self, context, x) -> np.ndarray:

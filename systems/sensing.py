@@ -100,8 +100,8 @@ class SensedState(LeafSystem):
         queue = context.get_discrete_state(self._queue_index).get_value()
         size = len(self._std)
         # Newest first: the sample taken now, then the older ones.
-        discrete_state.get_mutable_vector(self._queue_index).SetFromVector(
-            np.concatenate([self.state_port.Eval(context), queue[:-size]]))
+        discrete_state.set_value(self._queue_index,
+                                 np.concatenate([self.state_port.Eval(context), queue[:-size]]))
 
     def _calc_sensed(self, context, output) -> None:
         if self.delay:
