@@ -77,6 +77,7 @@ class SensedState(LeafSystem):
         self._std = np.concatenate([
             np.broadcast_to(np.asarray(settings.angle_std, float), (n,)),
             np.broadcast_to(np.asarray(settings.speed_std, float), (n,))])
+        self._noise_period, self._noise = None, np.zeros(0)  # noise()'s last period and draw
         self.state_port = self.DeclareVectorInputPort("state", 2 * n)
         prerequisites = {self.time_ticket()}
         if self.delay:
@@ -94,7 +95,13 @@ class SensedState(LeafSystem):
         period = int(np.floor(t / self.dt + 1e-9))
         if not np.any(self._std):
             return np.zeros_like(self._std)
-        return np.random.default_rng([self.seed, period]).normal(size=len(self._std)) * self._std
+        if period != self._noise_period:
+            # A function of the period alone, kept for the period: an observer reads the
+            # sensed state at every integrator stage, and a generator costs ~10 us to seed.
+            self._noise_period = period
+            self._noise = (np.random.default_rng([self.seed, period]).normal(size=len(self._std))
+                           * self._std)
+        return self._noise.copy()
 
     def _sample(self, context, discrete_state) -> None:
         queue = context.get_discrete_state(self._queue_index).get_value()

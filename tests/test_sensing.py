@@ -49,6 +49,18 @@ def test_noise_has_its_standard_deviation_is_held_over_a_period_and_follows_its_
     assert not np.array_equal(sensor.noise(0.1), other.noise(0.1))
 
 
+def test_noise_depends_on_the_period_alone_whatever_order_it_is_asked_in():
+    """The sensor keeps its last period's draw: asked back and forth, each time still gets the
+    draw a fresh sensor gives it."""
+    settings = SensingSettings(angle_std=[0.01], speed_std=[0.5], seed=3)
+    sensor = SensedState(settings, 3, 0.05, np.zeros(6))
+    for t in [0.0, 0.07, 0.02, 0.3, 0.07, 0.149, 0.0, 0.1, 0.0999999, 0.3]:
+        fresh = SensedState(settings, 3, 0.05, np.zeros(6))
+        np.testing.assert_array_equal(sensor.noise(t), fresh.noise(t))
+    sensor.noise(0.3)[:] = 1.0  # a caller's change does not reach the next call
+    np.testing.assert_array_equal(sensor.noise(0.3), fresh.noise(0.3))
+
+
 def test_noisy_runs_with_the_same_seed_repeat_to_the_bit(limb, q0):
     settings = MpcSettings(sensing=SensingSettings(angle_std=[1e-3], speed_std=[1e-2], seed=5))
     runs = [simulate(limb, q0, np.zeros(3), np.zeros(3), 0.6, disturbances=[PUSH],
