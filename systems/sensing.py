@@ -1,6 +1,7 @@
 """Imperfect sensing: the state the controller (and its observer) see, with seeded Gaussian noise
 and a delay of whole update periods, as a Drake LeafSystem."""
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -77,7 +78,8 @@ class SensedState(LeafSystem):
         self._std = np.concatenate([
             np.broadcast_to(np.asarray(settings.angle_std, float), (n,)),
             np.broadcast_to(np.asarray(settings.speed_std, float), (n,))])
-        self._noise_period, self._noise = None, np.zeros(0)  # noise()'s last period and draw
+        self._noisy = bool(np.any(self._std))
+        self._draws: dict[int, np.ndarray] = {}  # noise()'s last two periods' draws
         self.state_port = self.DeclareVectorInputPort("state", 2 * n)
         prerequisites = {self.time_ticket()}
         if self.delay:
@@ -92,16 +94,21 @@ class SensedState(LeafSystem):
 
     def noise(self, t: float) -> np.ndarray:
         """The noise held over the update period that contains ``t``."""
-        period = int(np.floor(t / self.dt + 1e-9))
-        if not np.any(self._std):
+        period = math.floor(t / self.dt + 1e-9)
+        if not self._noisy:
             return np.zeros_like(self._std)
-        if period != self._noise_period:
-            # A function of the period alone, kept for the period: an observer reads the
-            # sensed state at every integrator stage, and a generator costs ~10 us to seed.
-            self._noise_period = period
-            self._noise = (np.random.default_rng([self.seed, period]).normal(size=len(self._std))
-                           * self._std)
-        return self._noise.copy()
+        draw = self._draws.get(period)
+        if draw is None:
+            # A function of the period alone, kept for the last two periods: an observer reads
+            # the sensed state at every integrator stage, whose steps go back and forth across
+            # a period's end (a rejected step, the update at the end), and a generator costs
+            # ~10 us to seed.
+            if len(self._draws) == 2:
+                del self._draws[next(iter(self._draws))]
+            draw = self._draws[period] = (
+                np.random.default_rng([self.seed, period]).normal(size=len(self._std))
+                * self._std)
+        return draw.copy()
 
     def _sample(self, context, discrete_state) -> None:
         queue = context.get_discrete_state(self._queue_index).get_value()
