@@ -9,8 +9,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from limb_mpc.systems import dynamics
-from limb_mpc.systems.dynamics import PointForce
 from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.dynamics import PointForce
 from limb_mpc.systems.fatigue_system import fresh_strength
 from limb_mpc.systems.joint_stops import JointStops, passive_moment
 from limb_mpc.systems.kernels import DiagramKernels, ForwardDynamicsEvaluator
@@ -115,11 +115,11 @@ class RecursiveLagrangianArm(LeafSystem):
         if self._pushes is not None:
             pushes = self._pushes(context.get_time())
             point_forces = point_forces + pushes if point_forces else pushes
-        unexpected = None
+        unexpected = []
         for point_force in point_forces:
             jacobian = self._point_jacobians.get(point_force.link)
             if jacobian is None:
-                unexpected = (unexpected or []) + [point_force]
+                unexpected.append(point_force)
             else:
                 # ndarray.dot: the same product as @ at half its dispatch cost.
                 force = force + jacobian(q, point_force.point).T.dot(point_force.force)
