@@ -769,3 +769,44 @@ def test_point_and_direction_load_from_yaml():
     assert d.direction_deg is None and d.distance is None
     d.validate(SPATIAL)
     np.testing.assert_allclose(force_vector(d, 1.0), (0.0, 6.0, 8.0), atol=1e-14)
+
+
+def test_the_arm_given_pushes_as_a_function_of_time_moves_as_multibody_plant_does():
+    """Pushes handed to the plant as a function of time (build_diagram's route) act at the
+    times that function gives them, on top of the applied_force port's, on a link with a
+    compiled Jacobian and on one without: MultibodyPlant's forward dynamics under the same
+    torque and the pushes acting at each time."""
+    from limb_mpc.systems import kernels
+    from limb_mpc.systems.arm_system import RecursiveLagrangianArm
+    from limb_mpc.systems.multibody_reference import PlantOracle
+
+    params = ArmParameters.spatial_arm_7dof()
+    on_port = PointForce(5, (0.0, -0.12, 0.01), (1.0, 8.0, 6.0))
+    timed = [PointForce(5, (0.0, -0.05, 0.0), (-3.0, 0.0, 2.0)),
+             PointForce(3, (0.0, 0.0, 0.02), (0.0, 0.0, -5.0))]  # no kernel there: numpy
+
+    def pushes(t):
+        return timed if 0.2 <= t < 0.5 else []
+
+    reference = PlantOracle(params)
+    rng = np.random.default_rng(16)
+    q, v = rng.uniform(params.q_lower, params.q_upper), rng.normal(0.0, 2.0, 7)
+    tau = np.linspace(-2.0, 2.0, 7)
+    compiled = kernels.compile_for(params, [(5, on_port.point), (5, timed[0].point)],
+                                   backend="compiled")
+    assert 3 not in compiled.point_jacobians
+    arm = RecursiveLagrangianArm(params, np.concatenate([q, v]), compiled, pushes=pushes)
+    derivatives = arm.AllocateTimeDerivatives()
+    for with_port in (False, True):
+        context = arm.CreateDefaultContext()
+        arm.actuation_port.FixValue(context, tau)
+        if with_port:
+            arm.applied_force_port.FixValue(context, AbstractValue.Make([on_port]))
+        for t in (0.1, 0.3, 0.5):
+            context.SetTime(t)
+            arm.CalcTimeDerivatives(context, derivatives)
+            vdot = derivatives.CopyToVector()[7:]
+            acting = ([on_port] if with_port else []) + list(pushes(t))
+            expected = reference.forward_dynamics(q, v,
+                                                  tau + reference.generalized_force(q, acting))
+            assert np.max(np.abs(vdot - expected)) < 1e-9 * (1.0 + np.max(np.abs(expected)))
