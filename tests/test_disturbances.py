@@ -357,6 +357,56 @@ def test_applied_force_follows_time_back_and_forth_on_one_context(source):
             np.testing.assert_allclose(p.force, expected_force(i, t), atol=1e-12)
 
 
+def test_applied_forces_is_what_the_applied_force_port_gives_back_and_forth(source):
+    """The arm of build_diagram calls applied_forces(t) at every stage instead of the port:
+    the same list at each time, whatever the order the times come in (the source keeps a list
+    of constant pushes for the interval it holds for)."""
+    times = SAMPLE_TIMES + SAMPLE_TIMES[::-1] + [0.1, 0.2, 0.1999999, 2.0, 1.9999999, 2.5,
+                                                 4.4999999, 4.5, 0.0, 3.0, 6.0, 0.3, 0.2999]
+    for t in times:
+        context = source.CreateDefaultContext()
+        context.SetTime(t)
+        port = source.GetOutputPort("applied_force").Eval(context)
+        direct = source.applied_forces(t)
+        active = [i for i, (start, end) in enumerate(
+            [(0.4, 4.5), (0.2, 1.0), (0.5, 0.8), (0.0, 0.3), (0.6, 2.0)]) if start <= t < end]
+        assert [(p.link, p.point) for p in direct] == [expected_point(i) for i in active]
+        assert [(p.link, p.point, p.force) for p in direct] == [
+            (p.link, p.point, p.force) for p in port]
+        for p, i in zip(direct, active):
+            np.testing.assert_allclose(p.force, expected_force(i, t), atol=1e-12)
+
+
+def test_constant_pushes_change_exactly_at_their_window_edges(limb):
+    """Two constant pushes, [0.4, 1.0) and [0.7, 4.5): just before, at and after each edge, in
+    both directions, the list holds exactly the pushes whose window contains t."""
+    windows = [(0.4, 1.0), (0.7, 4.5)]
+    source = DisturbanceSource([Disturbance(magnitude=1.0 + i, link=1, distance=0.1,
+                                            start=start, end=end)
+                                for i, (start, end) in enumerate(windows)], limb)
+    edges = [0.4, 0.7, 1.0, 4.5]
+    times = [t + d for t in edges for d in (-1e-12, 0.0, 1e-12)] + [-1.0, 0.55, 2.0, 9.0]
+    for t in times + times[::-1]:
+        magnitudes = [p.force[1] for p in source.applied_forces(t)]
+        assert magnitudes == pytest.approx([1.0 + i for i, (start, end) in enumerate(windows)
+                                            if start <= t < end], abs=1e-12), t
+        context = source.CreateDefaultContext()
+        context.SetTime(t)
+        stacked = source.GetOutputPort("forces").Eval(context)
+        assert stacked[[1, 4]] == pytest.approx(
+            [1.0 + i if start <= t < end else 0.0 for i, (start, end) in enumerate(windows)],
+            abs=1e-12), t
+
+
+def test_forces_port_follows_time_back_and_forth_on_one_context(source):
+    context = source.CreateDefaultContext()
+    for t in SAMPLE_TIMES + SAMPLE_TIMES[::-1] + [2.5, 2.6, 0.1, 0.45, 4.4, 0.05, 6.0, 0.0]:
+        context.SetTime(t)
+        expected = np.concatenate([expected_force(i, t) for i in range(5)])
+        np.testing.assert_allclose(source.GetOutputPort("forces").Eval(context), expected,
+                                   atol=1e-12)
+
+
 def test_applied_force_drives_the_arm_as_the_sum_of_jacobian_transposed_forces(source, limb, q0):
     context = source.CreateDefaultContext()
     context.SetTime(0.7)  # disturbances 0, 1, 2 and 4 act
@@ -719,3 +769,44 @@ def test_point_and_direction_load_from_yaml():
     assert d.direction_deg is None and d.distance is None
     d.validate(SPATIAL)
     np.testing.assert_allclose(force_vector(d, 1.0), (0.0, 6.0, 8.0), atol=1e-14)
+
+
+def test_the_arm_given_pushes_as_a_function_of_time_moves_as_multibody_plant_does():
+    """Pushes handed to the plant as a function of time (build_diagram's route) act at the
+    times that function gives them, on top of the applied_force port's, on a link with a
+    compiled Jacobian and on one without: MultibodyPlant's forward dynamics under the same
+    torque and the pushes acting at each time."""
+    from limb_mpc.systems import kernels
+    from limb_mpc.systems.arm_system import RecursiveLagrangianArm
+    from limb_mpc.systems.multibody_reference import PlantOracle
+
+    params = ArmParameters.spatial_arm_7dof()
+    on_port = PointForce(5, (0.0, -0.12, 0.01), (1.0, 8.0, 6.0))
+    timed = [PointForce(5, (0.0, -0.05, 0.0), (-3.0, 0.0, 2.0)),
+             PointForce(3, (0.0, 0.0, 0.02), (0.0, 0.0, -5.0))]  # no kernel there: numpy
+
+    def pushes(t):
+        return timed if 0.2 <= t < 0.5 else []
+
+    reference = PlantOracle(params)
+    rng = np.random.default_rng(16)
+    q, v = rng.uniform(params.q_lower, params.q_upper), rng.normal(0.0, 2.0, 7)
+    tau = np.linspace(-2.0, 2.0, 7)
+    compiled = kernels.compile_for(params, [(5, on_port.point), (5, timed[0].point)],
+                                   backend="compiled")
+    assert 3 not in compiled.point_jacobians
+    arm = RecursiveLagrangianArm(params, np.concatenate([q, v]), compiled, pushes=pushes)
+    derivatives = arm.AllocateTimeDerivatives()
+    for with_port in (False, True):
+        context = arm.CreateDefaultContext()
+        arm.actuation_port.FixValue(context, tau)
+        if with_port:
+            arm.applied_force_port.FixValue(context, AbstractValue.Make([on_port]))
+        for t in (0.1, 0.3, 0.5):
+            context.SetTime(t)
+            arm.CalcTimeDerivatives(context, derivatives)
+            vdot = derivatives.CopyToVector()[7:]
+            acting = ([on_port] if with_port else []) + list(pushes(t))
+            expected = reference.forward_dynamics(q, v,
+                                                  tau + reference.generalized_force(q, acting))
+            assert np.max(np.abs(vdot - expected)) < 1e-9 * (1.0 + np.max(np.abs(expected)))
