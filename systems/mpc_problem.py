@@ -56,7 +56,7 @@ from pydrake.solvers import (
     SolverOptions,
 )
 
-from limb_mpc.systems import dynamics, kernels, sqp
+from limb_mpc.systems import condensed_step, dynamics, kernels, sqp
 from limb_mpc.systems.arm_parameters import ArmParameters
 from limb_mpc.systems.disturbances import Disturbance, force_vector, mean_force_vector
 from limb_mpc.systems.joint_stops import JointStops, passive_moment, passive_moment_derivatives
@@ -64,6 +64,12 @@ from limb_mpc.systems.mpc_settings import MpcSettings
 from limb_mpc.systems.strength import Strength
 
 __all__ = ["MpcProblem", "ProblemDescription", "ProgramLayout", "SolveOutcome"]
+
+# The largest window (k n accelerations) whose SQP iteration is generated as one kernel
+# (systems.condensed_step). Its code grows faster than the window: on the thesis arm at
+# k = 10 (30) it builds in ~18 s and runs in ~35 us, on the 7-joint arm at k = 5 (35) it takes
+# ~90 s to build and ~0.6 ms a call, more than the iteration it replaces.
+CONDENSED_KERNEL_MAX_ACCELERATIONS = 30
 
 
 @dataclass
@@ -180,6 +186,7 @@ class MpcProblem:
         self._w3 = settings.per_joint("w3", n)
         self._given_residual_evaluator = residual_evaluator
         self._build_program()
+        own_solver = solver is None
         if solver is None:
             solver = (SnoptSolver() if settings.solver == "snopt"
                       else IpoptSolver() if settings.solver == "ipopt"
@@ -194,6 +201,12 @@ class MpcProblem:
         # (systems.sqp), SNOPT's and IPOPT's their own infeasibility phases': the retry policy
         # (systems.mpc_policy) hears the SQP out from a second guess before relaxing.
         self.infeasible_whatever_the_guess = settings.solver != "sqp"
+        self._condensed = self._condensed_kernel() if own_solver else None
+        # The SQP's multipliers at the last solution, and the shifted guess made from it with
+        # the multipliers shifted alike (the next update's warm start, :meth:`shifted_guess`).
+        self._last_solution: np.ndarray | None = None
+        self._last_multipliers: np.ndarray | None = None
+        self._warm: tuple[np.ndarray, np.ndarray] | None = None
 
     # ----------------------------------------------------------------------------- program
     def _build_program(self) -> None:
@@ -238,6 +251,8 @@ class MpcProblem:
         self._add_dynamics_constraint(prog, accelerations, tau, modelled)
         self._torque_bounds = [prog.AddBoundingBoxConstraint(model.tau_lower, model.tau_upper,
                                                              torque) for torque in tau]
+        self._torque_box = (np.array(model.tau_lower, float), np.array(model.tau_upper, float))
+        self._qd, self._vd = np.zeros(n), np.zeros(n)
         self.strength_constraint = (self._add_strength_constraint(prog, accelerations, tau)
                                     if self.strength is not None else None)
 
@@ -268,7 +283,16 @@ class MpcProblem:
             for torque in tau:
                 for variable in torque:
                     prog.SetVariableScaling(variable, 10.0)
-        self.prog = prog
+        self._prog, self._size = prog, prog.num_vars()
+        self._program_stale = False
+        self._condensed = None
+
+    @property
+    def prog(self) -> MathematicalProgram:
+        """The Drake program, holding the last :meth:`load`'s data."""
+        if self._program_stale:
+            self._write_program()
+        return self._prog
 
     def _add_dynamics_constraint(self, prog, accelerations, tau, modelled) -> None:
         """``M(q_y) a_y + h(q_y, v_y) - sum_p J_p^T F_p,y - tau_y = 0`` for every step y as one
@@ -540,11 +564,12 @@ class MpcProblem:
         counted twice."""
         n, k = self.n, self.k
         self.q0[:], self.v0[:] = q0, v0
+        self._qd[:], self._vd[:] = qd, vd
         self.forces[:] = forces
         self._forces[:] = np.asarray(forces).transpose(1, 0, 2)
         drift = self.q0 + self._step_times * self.v0  # q_y at a = 0, y = 0..k
         self._angle_drift[:] = drift[:k]
-        self._drift = drift = drift[1:].ravel()
+        self._drift = drift[1:].ravel()
         self._steps[:, 3 * n:] = self._forces.reshape(k, -1)
         if disturbance_estimate is None:
             self._estimate[:] = 0.0
@@ -556,10 +581,19 @@ class MpcProblem:
                        for p, d in enumerate(modelled)]
                 estimate = estimate - dynamics.generalized_force(self.model, self.q0, now)
             self._estimate[:] = estimate
+        if self._condensed is None:
+            self._write_program()
+        else:  # the kernel reads the arrays above; the program is written when it is read
+            self._program_stale = True
+
+    def _write_program(self) -> None:
+        """The loaded update's limit bounds and cost coefficients into the Drake program."""
+        n, k, drift, vd = self.n, self.k, self._drift, self._vd
+        self._program_stale = False
         self._set_limit_bounds()
         # sum_y (S_y a + c_y - qd)^T W1 (...) + (R_y a + v0 - vd)^T W2 (...) with c_y = drift_y
         S, R, W1, W2 = self._stacked_maps
-        angle_offset = (drift.reshape(k, n) - np.asarray(qd, dtype=float)).ravel()
+        angle_offset = (drift.reshape(k, n) - self._qd).ravel()
         speed_offset = np.broadcast_to(self.v0 - vd, (k, n)).ravel()
         linear = 2 * (S.T @ (W1 * angle_offset) + R.T @ (W2 * speed_offset))
         constant = float(angle_offset @ (W1 * angle_offset) + speed_offset @ (W2 * speed_offset))
@@ -578,32 +612,103 @@ class MpcProblem:
     def solve(self, guess: np.ndarray, relax_limits: bool = False) -> SolveOutcome:
         """Solve the loaded problem from ``guess`` (a decision vector); with ``relax_limits``,
         without the joint-angle limits (the torque limits stay), which are back afterwards."""
-        if relax_limits:
-            self._limits.evaluator().set_bounds(np.full(self.k * self.n, -np.inf),
-                                                np.full(self.k * self.n, np.inf))
-        try:
-            start = time.perf_counter()
-            result = self._solver.Solve(self.prog, guess, self.solver_options)
-            solve_time = time.perf_counter() - start
-        finally:
-            if relax_limits:
-                self._set_limit_bounds()
+        start = time.perf_counter()
+        if self._condensed_applies():
+            result = self._solve_condensed(guess, relax_limits)
+        else:
+            result = self._solve_program(guess, relax_limits)
+        solve_time = time.perf_counter() - start
         code = _solver_code(result)
         # SNOPT and IPOPT do not report their iterations through Drake.
         iterations = float(getattr(result, "iterations", math.nan))
         solution = result.GetSolution() if result.is_success() else np.zeros(0)
-        if len(solution) == self.prog.num_vars() and np.all(np.isfinite(solution)):
-            torque = np.clip(solution[self.layout.tau[0]], self.model.tau_lower,
-                             self.model.tau_upper)
+        if len(solution) == self._size and np.all(np.isfinite(solution)):
+            # np.clip's values, without its dispatch (a tenth of a fast update).
+            torque = np.minimum(np.maximum(solution[self.layout.tau[0]], self.model.tau_lower),
+                                self.model.tau_upper)
             return SolveOutcome(True, torque, solution, result.get_optimal_cost(), iterations,
                                 code, solve_time, False, relax_limits)
         return SolveOutcome(False, None, None, math.nan, iterations, code, solve_time,
                             _infeasible(result), relax_limits)
 
+    def _solve_program(self, guess: np.ndarray, relax_limits: bool, **options):
+        """The solver on the Drake program, its angle limits lifted for the solve with
+        ``relax_limits``."""
+        prog = self.prog
+        if relax_limits:
+            self._limits.evaluator().set_bounds(np.full(self.k * self.n, -np.inf),
+                                                np.full(self.k * self.n, np.inf))
+        try:
+            return self._solver.Solve(prog, guess, self.solver_options, **options)
+        finally:
+            if relax_limits:
+                self._set_limit_bounds()
+
+    def _condensed_kernel(self) -> condensed_step.CondensedStepEvaluator | None:
+        """The SQP iteration as one kernel (systems.condensed_step) where it applies: the SQP
+        with one torque over the window, no strength surfaces, a compiled residual and at most
+        :data:`CONDENSED_KERNEL_MAX_ACCELERATIONS` accelerations; else None."""
+        settings, residual = self.settings, self.residual_evaluator
+        if (settings.solver != "sqp" or settings.torque_mode != "constant"
+                or self.strength is not None or residual.backend != "compiled"
+                or self.k * self.n > CONDENSED_KERNEL_MAX_ACCELERATIONS):
+            return None
+        kernel = condensed_step.CondensedStepEvaluator(self.model, self.k, residual.links,
+                                                       residual.points)
+        if kernel.backend != "compiled":
+            return None
+        kernel.set_parameters(self.dt, self._w1, self._w2, self._w3)
+        return kernel
+
+    def _condensed_applies(self) -> bool:
+        """Whether this solve runs the kernel's iteration: it calls DAQP directly, so another
+        QP solver set on the SQP (benchmarks compare them) runs the generic one."""
+        return self._condensed is not None and self._solver.qp.name == "daqp"
+
+    def _solve_condensed(self, guess: np.ndarray, relax_limits: bool) -> sqp.ProgramResult:
+        """``sqp.solve_condensed`` on the loaded update, the kernel's input row filled from the
+        arrays this problem holds; where it hands over (joint stops reached, a QP infeasible or
+        failed), the generic SQP continues from its iterate."""
+        kernel, n, size = self._condensed, self.n, self._size
+        row, inputs = kernel.row, kernel.inputs
+        row[inputs["q0"]], row[inputs["v0"]] = self.q0, self.v0
+        row[inputs["qd"]], row[inputs["vd"]] = self._qd, self._vd
+        row[inputs["forces"]] = self._forces.reshape(-1)
+        row[inputs["estimate"]] = self._estimate
+        if relax_limits:
+            row[inputs["lo"]], row[inputs["hi"]] = -np.inf, np.inf
+        else:
+            row[inputs["lo"]], row[inputs["hi"]] = self._limit_bounds()
+        row[inputs["lb"]], row[inputs["ub"]] = self._torque_box
+        weights = inputs["lambda"]
+        stops = self.joint_stops
+
+        def evaluate(x, multipliers):
+            if stops is not None and not stops.inside(self.kernel_rows(x)[:, :n]):
+                return None  # the stops' moment is not in the kernel: the generic SQP has it
+            row[:size] = x  # the input row starts with the decision vector
+            row[weights] = 0.0 if multipliers is None else multipliers
+            return kernel.evaluate()
+
+        warm = self._warm[1] if self._warm is not None and guess is self._warm[0] else None
+        self._last_solution = self._last_multipliers = None
+        settings = self.settings
+        outcome = sqp.solve_condensed(evaluate, guess, warm, settings.tolerance,
+                                      int(settings.max_iterations))
+        if isinstance(outcome, sqp.Handover):
+            return self._solve_program(outcome.x, relax_limits,
+                                       iterations_used=outcome.iterations)
+        result, multipliers = outcome
+        if result.success:
+            self._last_solution, self._last_multipliers = result.x, multipliers
+        return sqp.ProgramResult(result)
+
     def description(self) -> ProblemDescription:
         """The loaded problem as arrays (:class:`ProblemDescription`), the same cost, limits and
         residual the Drake program holds."""
-        n, k, size = self.n, self.k, self.prog.num_vars()
+        if self._program_stale:
+            self._write_program()
+        n, k, size = self.n, self.k, self._size
         hessian = np.zeros((size, size))
         hessian[:k * n, :k * n] = self._state_cost_hessian
         lower, upper = np.full(size, -np.inf), np.full(size, np.inf)
@@ -631,8 +736,10 @@ class MpcProblem:
     # ----------------------------------------------------------------------------- guesses
     def set_torque_limits(self, lower, upper) -> None:
         """Bound every torque variable by ``lower <= tau <= upper`` (n each) from now on."""
+        lower, upper = np.array(lower, float), np.array(upper, float)
+        self._torque_box = (lower, upper)
         for binding in self._torque_bounds:
-            binding.evaluator().set_bounds(np.asarray(lower, float), np.asarray(upper, float))
+            binding.evaluator().set_bounds(lower, upper)
 
     def rollout_guess(self, torque, q0=None, v0=None, forces=None) -> np.ndarray:
         """An initial guess: the model's own accelerations along its Taylor rollout under a held
@@ -641,7 +748,7 @@ class MpcProblem:
         Unstopped, 1 N m held on the 0.1 kg hand over 10 steps reaches ~1e86 rad and the first
         solve fails."""
         forces = self.forces if forces is None else np.asarray(forces)
-        guess = np.zeros(self.prog.num_vars())
+        guess = np.zeros(self._size)
         q = np.array(self.q0 if q0 is None else q0, float)
         v = np.array(self.v0 if v0 is None else v0, float)
         modelled = self.measured + self.known
@@ -668,6 +775,11 @@ class MpcProblem:
         for series in (self.layout.a, self.layout.tau):
             for y in range(len(series) - 1):
                 guess[series[y]] = solution[series[y + 1]]
+        if self._last_multipliers is not None and np.array_equal(solution, self._last_solution):
+            # The SQP's multipliers of the same solution, shifted alike, warm-start the first
+            # iteration's curvature: that iteration is then Newton's, not Gauss-Newton's.
+            by_step = self._last_multipliers.reshape(self.k, self.n)
+            self._warm = (guess, np.concatenate([by_step[1:], by_step[-1:]]).reshape(-1))
         return guess
 
     def predicted_states(self, solution: np.ndarray, q0=None, v0=None):

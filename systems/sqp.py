@@ -61,9 +61,8 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["SqpProblem", "SqpResult", "SqpStatus", "solve", "QP_SOLVERS", "QpSolver",
-           "ProgramSolver", "ProgramResult",
-           "qp_solver"]
+__all__ = ["SqpProblem", "SqpResult", "SqpStatus", "solve", "solve_condensed", "Handover",
+           "QP_SOLVERS", "QpSolver", "ProgramSolver", "ProgramResult", "qp_solver"]
 
 QP_SOLVERS = ("daqp", "quadprog", "clarabel")
 
@@ -347,6 +346,97 @@ def solve(problem: SqpProblem, x0: np.ndarray, qp: QpSolver, tolerance: float = 
     return finish(SqpStatus.ITERATION_LIMIT)
 
 
+@dataclass
+class Handover:
+    """Where :func:`solve_condensed` stops without an answer: the iterate ``x`` to continue
+    from with :func:`solve`, after ``iterations`` of its own."""
+
+    x: np.ndarray
+    iterations: int
+
+
+def solve_condensed(evaluate, x0: np.ndarray, multipliers: np.ndarray | None,
+                    tolerance: float = 1e-8, max_iterations: int = 50):
+    """The iteration of :func:`solve` on a problem whose condensed QP comes whole from one call:
+    ``evaluate(x, multipliers)`` returns the QP of the step at ``x`` with the Hessian of the
+    Lagrangian at those multipliers (zero: the cost's alone), its residual, the step's affine
+    map and the multipliers' (``limb_mpc.systems.condensed_step.CondensedPoint``), or None
+    where it cannot (then this hands over). The QP is solved by DAQP, called directly on the
+    point's arrays. ``multipliers`` may warm-start the first iteration's curvature (None: the
+    first iteration is Gauss-Newton, as in :func:`solve`).
+
+    The same steps, merit function, penalty and termination as :func:`solve`. Where that one
+    restores dynamic consistency or ends infeasible, this hands the iterate over
+    (:class:`Handover`) for :func:`solve` to continue from; otherwise it returns
+    ``(SqpResult, multipliers)`` with the multipliers at the solution."""
+    from daqp import solve as daqp_solve
+
+    x = np.array(x0, dtype=float)
+    point = evaluate(x, multipliers)
+    if point is None:
+        return Handover(x, 0)
+    kn = len(point.r)
+    zero = np.zeros(kn)
+    lam = zero if multipliers is None else np.asarray(multipliers, float)
+    sense = np.zeros(len(point.upper), np.int32)
+    mu, iterations = 0.0, 0
+
+    def finished(status, at):
+        return SqpResult(x, status, iterations, at.cost, at.residual_max), lam
+
+    if not point.finite:
+        return finished(SqpStatus.NOT_FINITE, point)
+    for iterations in range(1, max_iterations + 1):
+        u, fval, flag, info = daqp_solve(point.P, point.q, point.rows, point.upper, point.lower,
+                                         sense, primal_tol=1e-10)
+        if flag < 1 and lam is not zero:
+            # The Lagrangian's Hessian is not convex on the QP's feasible set: the cost's alone.
+            lam = zero
+            point = evaluate(x, lam)
+            if point is None:
+                return Handover(x, iterations - 1)
+            u, fval, flag, info = daqp_solve(point.P, point.q, point.rows, point.upper,
+                                             point.lower, sense, primal_tol=1e-10)
+        if flag < 1:  # infeasible or failed: :func:`solve` restores, or says which
+            return Handover(x, iterations - 1)
+        u = np.asarray(u)
+        d = point.z0 + point.G @ u
+        step_multipliers = point.lambda0 + point.by_u @ u + point.by_nu @ info["lam"][len(u):]
+        if point.residual_max <= tolerance \
+                and float(np.abs(d).max()) <= tolerance * (1.0 + point.x_max):
+            x = x + d
+            lam = step_multipliers
+            final = evaluate(x, lam)
+            if final is None:
+                return Handover(x, iterations)
+            return finished(SqpStatus.CONVERGED, final)
+        violation = point.residual_l1 + point.violation
+        slope_of_cost = point.slope0 + float(point.gradient_u @ u)
+        if violation > 0:
+            # d^T B d from the QP's value: 1/2 u^T P u + q^T u = grad^T d + 1/2 d^T B d - offset.
+            curvature = max(2.0 * (float(fval) + point.offset - slope_of_cost), 0.0)
+            mu = max(mu, (slope_of_cost + 0.5 * curvature) / ((1 - _RHO) * violation))
+        slope = slope_of_cost - mu * violation
+        merit = point.cost + mu * violation
+        alpha = 1.0
+        for _ in range(_MAX_BACKTRACKS):
+            trial = x + alpha * d
+            trial_point = evaluate(trial, step_multipliers)
+            if trial_point is None:
+                return Handover(x, iterations)
+            if trial_point.finite:
+                trial_merit = trial_point.cost + mu * (trial_point.residual_l1
+                                                       + trial_point.violation)
+                if trial_merit <= merit + _ARMIJO * alpha * slope \
+                        + 1e-14 * max(1.0, abs(merit)):
+                    break
+            alpha *= _SHRINK
+        else:
+            return finished(SqpStatus.LINE_SEARCH_FAILED, point)
+        x, point, lam = trial, trial_point, step_multipliers
+    return finished(SqpStatus.ITERATION_LIMIT, point)
+
+
 def _restore(problem: SqpProblem, condensing, x, H, g, r, J, qp: QpSolver, tolerance: float,
              steps: int = _MAX_RESTORATION_STEPS):
     """The nearest point (in the H norm) that satisfies the equality: steps of the QP without
@@ -554,10 +644,15 @@ class ProgramSolver:
         bounds = [binding.evaluator() for binding in prog.linear_constraints()]
         return H, A, boxes, costs, bounds
 
-    def Solve(self, prog, initial_guess=None, options=None) -> ProgramResult:
+    def Solve(self, prog, initial_guess=None, options=None,
+              iterations_used: int = 0) -> ProgramResult:
+        """``iterations_used``: iterations already spent on this solve (by
+        :func:`solve_condensed`, which hands its iterate over), counted against the limit."""
         guess = np.zeros(prog.num_vars()) if initial_guess is None else initial_guess
         problem = self.problem(prog)
         if self._condensing is None and problem.dependent is not None:
             self._condensing = _Condensing(problem)
-        return ProgramResult(solve(problem, guess, self.qp, self.tolerance, self.max_iterations,
-                                   self._condensing))
+        result = solve(problem, guess, self.qp, self.tolerance,
+                       max(1, self.max_iterations - iterations_used), self._condensing)
+        result.iterations += iterations_used
+        return ProgramResult(result)
