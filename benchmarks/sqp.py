@@ -6,7 +6,9 @@ the measures the speed targets are stated in, measured in one run.
 1. QP solvers. On the recorded states of benchmarks/mpc.py's configurations (the thesis arm in
    Case 1 ``unknown`` at k = 2, 10, 20, the 7-joint arm at k = 5), stepped in turn state by state
    as there: :class:`~limb_mpc.systems.mpc_problem.MpcProblem` with the SQP and each of its QP
-   solvers (DAQP, quadprog, Drake's Clarabel on a program updated in place), with SNOPT, and
+   solvers (DAQP, quadprog, Drake's Clarabel on a program updated in place; with DAQP the
+   iteration is one generated kernel where the window has at most 30 accelerations, and the
+   row "generic iteration" is DAQP without it), with SNOPT, and
    CasADi's sqpmethod + qpOASES built from the problem's description (benchmarks/mpc.py's
    peer). Per-update median and p95 (load and solve, ms), SQP iterations, failures, and the
    largest first-torque difference to IPOPT solved to 1e-10 on the same states (not SNOPT: at
@@ -48,10 +50,16 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 
 class Sqp(Ours):
-    """:class:`mpc.Ours` with the SQP and the QP solver ``qp``; counts its iterations."""
+    """:class:`mpc.Ours` with the SQP and the QP solver ``qp``; counts its iterations. With
+    DAQP the iteration is one generated kernel where the window allows
+    (systems.condensed_step), unless ``condensed_kernel`` is False; the other QP solvers run
+    the generic iteration."""
 
-    def __init__(self, c: dict, qp: str):
+    def __init__(self, c: dict, qp: str, condensed_kernel: bool = True):
         super().__init__(c, "sqp")
+        if not condensed_kernel:
+            self.problem = MpcProblem(c["arm"], MpcSettings(window_steps=c["k"], solver="sqp"),
+                                      condensed_kernel=False)
         self.problem._solver.qp = sqp.qp_solver(qp)
         self.iterations: list[float] = []
         solve = self.problem.solve
@@ -75,6 +83,7 @@ class Reference(Ours):
 
 def replay(c: dict, states) -> list[dict]:
     steppers = {f"sqp+{qp}": Sqp(c, qp) for qp in sqp.QP_SOLVERS}
+    steppers["sqp+daqp, generic iteration"] = Sqp(c, "daqp", condensed_kernel=False)
     steppers["snopt"] = Ours(c)
     steppers["casadi sqpmethod+qpoases"] = CasadiPeer(c, "sqpmethod")
     names = list(steppers)

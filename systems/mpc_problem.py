@@ -155,7 +155,9 @@ class MpcProblem:
     muscles). With ``strength`` (systems.strength) every predicted torque is bounded by the
     surfaces at its predicted state too, ``c- L(q_y, v_y) <= tau_y <= c+ U(q_y, v_y)``
     (``strength_constraint``, exact gradients through the Taylor maps), with the capacities
-    ``c`` of :meth:`set_strength_capacity` (1 by default).
+    ``c`` of :meth:`set_strength_capacity` (1 by default). ``condensed_kernel`` False keeps
+    the SQP on its generic iteration where the whole iteration could be one kernel
+    (:meth:`_condensed_kernel`; benchmarks and tests compare the two).
 
     The Drake program (``prog``) has the decision variables of :class:`ProgramLayout`
     (``layout``); its one linear constraint is the joint-angle limits, whose bounds follow the
@@ -166,7 +168,8 @@ class MpcProblem:
     def __init__(self, model: ArmParameters, settings: MpcSettings | None = None,
                  measured: Sequence[Disturbance] = (), known: Sequence[Disturbance] = (),
                  solver=None, residual_evaluator: kernels.ResidualEvaluator | None = None,
-                 joint_stops: JointStops | None = None, strength: Strength | None = None):
+                 joint_stops: JointStops | None = None, strength: Strength | None = None,
+                 condensed_kernel: bool = True):
         settings = settings or MpcSettings()
         self.model, self.settings = model, settings
         self.joint_stops = joint_stops
@@ -201,7 +204,7 @@ class MpcProblem:
         # (systems.sqp), SNOPT's and IPOPT's their own infeasibility phases': the retry policy
         # (systems.mpc_policy) hears the SQP out from a second guess before relaxing.
         self.infeasible_whatever_the_guess = settings.solver != "sqp"
-        self._condensed = self._condensed_kernel() if own_solver else None
+        self._condensed = self._condensed_kernel() if own_solver and condensed_kernel else None
         # The SQP's multipliers at the last solution, and the shifted guess made from it with
         # the multipliers shifted alike (the next update's warm start, :meth:`shifted_guess`).
         self._last_solution: np.ndarray | None = None

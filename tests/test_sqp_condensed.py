@@ -123,10 +123,10 @@ def test_condensed_and_generic_iterations_solve_a_closed_loops_updates_alike():
     the SQP's tolerance, 1e-8 here), converged."""
     limb = ArmParameters.upper_limb_50th()
     settings = MpcSettings(window_steps=2, solver="sqp", tolerance=1e-8)
-    ours, generic = MpcProblem(limb, settings), MpcProblem(limb, settings)
+    ours, generic = MpcProblem(limb, settings), MpcProblem(limb, settings, condensed_kernel=False)
     if ours._condensed is None:
         pytest.skip("the condensed kernel needs a C compiler")
-    generic._condensed = None
+    assert generic._condensed is None
     q, v = np.array([1.39623, -0.6108, 0.26179]), np.zeros(3)
     last = {}
     for update in range(12):
