@@ -48,6 +48,12 @@ attempt, not a verdict on the limits. A QP infeasible at a point that satisfies 
 with no move left, ends the solve with ``INFEASIBLE`` (the controller then relaxes its angle
 limits, as it does when SNOPT reports its constraints infeasible).
 
+:func:`solve_condensed` is the same iteration for a problem that hands over each iterate's
+condensed QP, residual and merit terms whole from one call (the controller's, generated as one
+kernel by ``limb_mpc.systems.condensed_step``), with DAQP called directly on those arrays: no
+per-iteration assembly in Python. Where it would restore or declare the limits infeasible it
+hands its iterate over to :func:`solve` (:class:`Handover`).
+
 The QP solvers (``QP_SOLVERS``): DAQP (Arnstrom, Bemporad and Axehill 2022, a dual active-set
 method made for MPC), quadprog (Goldfarb and Idnani 1983, dense dual active set) and Drake's
 Clarabel on a MathematicalProgram whose coefficients are updated in place.
@@ -356,7 +362,8 @@ class Handover:
 
 
 def solve_condensed(evaluate, x0: np.ndarray, multipliers: np.ndarray | None,
-                    tolerance: float = 1e-8, max_iterations: int = 50):
+                    tolerance: float = 1e-8, max_iterations: int = 50
+                    ) -> tuple[SqpResult, np.ndarray] | Handover:
     """The iteration of :func:`solve` on a problem whose condensed QP comes whole from one call:
     ``evaluate(x, multipliers)`` returns the QP of the step at ``x`` with the Hessian of the
     Lagrangian at those multipliers (zero: the cost's alone), its residual, the step's affine
