@@ -266,11 +266,14 @@ class CondensedStepEvaluator(kernels.Kernel):
         cost = k * casadi.dot(tau, W3 @ tau)
         for y in range(1, k + 1):
             P += 2 * (SG[y].T @ W1 @ SG[y] + RG[y].T @ W2 @ RG[y])
-            q += 2 * (SG[y].T @ W1 @ (errors[y] + Sz[y]) + RG[y].T @ W2 @ (speed_errors[y] + Rz[y]))
+            q += 2 * (SG[y].T @ W1 @ (errors[y] + Sz[y])
+                      + RG[y].T @ W2 @ (speed_errors[y] + Rz[y]))
             gradient_u += 2 * (SG[y].T @ W1 @ errors[y] + RG[y].T @ W2 @ speed_errors[y])
-            slope0 += 2 * (casadi.dot(Sz[y], W1 @ errors[y]) + casadi.dot(Rz[y], W2 @ speed_errors[y]))
+            slope0 += 2 * (casadi.dot(Sz[y], W1 @ errors[y])
+                           + casadi.dot(Rz[y], W2 @ speed_errors[y]))
             z_curvature += 2 * (casadi.dot(Sz[y], W1 @ Sz[y]) + casadi.dot(Rz[y], W2 @ Rz[y]))
-            cost += casadi.dot(errors[y], W1 @ errors[y]) + casadi.dot(speed_errors[y], W2 @ speed_errors[y])
+            cost += (casadi.dot(errors[y], W1 @ errors[y])
+                     + casadi.dot(speed_errors[y], W2 @ speed_errors[y]))
         for y in range(k):
             response = casadi.vertcat(SG[y], RG[y], G[y])
             offset = casadi.vertcat(Sz[y], Rz[y], z0[y])
@@ -310,7 +313,8 @@ class CondensedStepEvaluator(kernels.Kernel):
         Sa_rows = casadi.vertcat(*Sa[1:])
         Sz_rows = casadi.vertcat(*Sz[1:])
         lo_rows, hi_rows = casadi.vec(lo), casadi.vec(hi)
-        violation = (casadi.sum1(casadi.fmax(lo_rows - Sa_rows, 0) + casadi.fmax(Sa_rows - hi_rows, 0))
+        violation = (casadi.sum1(casadi.fmax(lo_rows - Sa_rows, 0)
+                                 + casadi.fmax(Sa_rows - hi_rows, 0))
                      + casadi.sum1(casadi.fmax(lb - tau, 0) + casadi.fmax(tau - ub, 0)))
         r = casadi.vertcat(*residual)
         offset = slope0 + 0.5 * z_curvature
@@ -327,8 +331,8 @@ class CondensedStepEvaluator(kernels.Kernel):
                    casadi.vertcat(cost, violation, casadi.sum1(casadi.fabs(r)),
                                   casadi.mmax(casadi.fabs(r)), slope0, offset,
                                   casadi.mmax(casadi.fabs(x[:kn + n])), check)]
-        return casadi.Function("limb_mpc_kernel", [x, p], [casadi.densify(casadi.vertcat(*outputs))],
-                               {"cse": True})
+        return casadi.Function("limb_mpc_kernel", [x, p],
+                               [casadi.densify(casadi.vertcat(*outputs))], {"cse": True})
 
     def _row_function(self):
         """(z_y, F_y, points, lambda_y) -> (r, dr/dz, d^2 (lambda^T r)/dz^2) of one step."""
