@@ -66,9 +66,10 @@ from limb_mpc.systems.strength import Strength
 __all__ = ["MpcProblem", "ProblemDescription", "ProgramLayout", "SolveOutcome"]
 
 # The largest window (k n accelerations) whose SQP iteration is generated as one kernel
-# (systems.condensed_step). Its code grows faster than the window: on the thesis arm at
-# k = 10 (30) it builds in ~18 s and runs in ~35 us, on the 7-joint arm at k = 5 (35) it takes
-# ~90 s to build and ~0.6 ms a call, more than the iteration it replaces.
+# (systems.condensed_step). Its code grows with the window and the arm (each step's residual
+# derivatives): on the thesis arm at k = 10 (30) it builds in ~18 s and runs in ~35 us; on the
+# 7-joint arm at k = 5 (35) it takes ~90 s to build and ~0.6 ms a call, no less than the
+# generic iteration's own kernel calls (docs/formulation.md, "The SQP path").
 CONDENSED_KERNEL_MAX_ACCELERATIONS = 30
 
 
