@@ -180,3 +180,66 @@ def test_the_kernel_hands_over_to_the_generic_iteration_where_it_cannot_go():
     relaxed = problem.solve(guess, relax_limits=True)
     assert relaxed.success and relaxed.relaxed
     assert isinstance(problem._condensed, condensed_step.CondensedStepEvaluator)
+
+
+def test_past_the_joint_stops_the_generic_iteration_solves_with_the_stops_moment():
+    """The kernel holds no joint-stop moment: a measured angle past a stop (the plant's stops
+    are soft) hands the guess over at once, and the solve is the generic iteration's, to the
+    bit, with the stops' moment in its residual."""
+    from limb_mpc.systems.joint_stops import JointStopsConfig
+
+    limb = ArmParameters.upper_limb_50th()
+    stops = JointStopsConfig().resolve(limb)
+    settings = MpcSettings(solver="sqp")
+    ours = MpcProblem(limb, settings, joint_stops=stops)
+    generic = MpcProblem(limb, settings, joint_stops=stops, condensed_kernel=False)
+    if ours._condensed is None:
+        pytest.skip("the condensed kernel needs a C compiler")
+    q0 = np.array([1.0, limb.q_upper[1] + 0.02, 0.2])
+    outcomes = []
+    for problem in (ours, generic):
+        problem.load(q0, np.zeros(3), np.zeros(3), np.zeros(3), problem.modelled_forces(0.0))
+        assert not stops.inside(q0)
+        outcomes.append(problem.solve(problem.rollout_guess(problem.gravity_torque())))
+    assert outcomes[0].success
+    np.testing.assert_array_equal(outcomes[0].solution, outcomes[1].solution)
+    assert outcomes[0].iterations == outcomes[1].iterations
+
+
+def test_the_shifted_guess_of_the_last_solution_carries_its_multipliers_shifted():
+    """Only the shifted guess of the last solution carries that solution's multipliers,
+    shifted one step as the guess is, and a solve started with them reaches the cold start's
+    solution (the thesis arm from its q0, pushed from the fifth update on by what the model
+    does not know, so each shifted guess is off)."""
+    limb = ArmParameters.upper_limb_50th()
+    settings = MpcSettings(window_steps=2, solver="sqp")
+    warm, cold = MpcProblem(limb, settings), MpcProblem(limb, settings)
+    if warm._condensed is None:
+        pytest.skip("the condensed kernel needs a C compiler")
+    q, v = np.array([1.39623, -0.6108, 0.26179]), np.zeros(3)
+    solutions, older = {}, None
+    for update in range(12):
+        for name, problem in (("warm", warm), ("cold", cold)):
+            problem.load(q, v, np.zeros(3), np.zeros(3), problem.modelled_forces(0.0))
+            if name not in solutions:
+                guess = problem.rollout_guess(np.ones(3))
+            elif name == "warm":
+                if older is not None:  # an older solution's shifted guess carries nothing
+                    assert problem._warm[0] is not problem.shifted_guess(older)
+                guess = problem.shifted_guess(solutions[name])
+                by_step = problem._last_multipliers.reshape(2, 3)
+                assert problem._warm[0] is guess
+                np.testing.assert_array_equal(
+                    problem._warm[1], np.concatenate([by_step[1:], by_step[-1:]]).ravel())
+            else:
+                guess = problem.shifted_guess(solutions[name])
+                problem._warm = None
+            outcome = problem.solve(guess)
+            assert outcome.success
+            if name == "warm":
+                older = solutions.get(name)
+            solutions[name] = outcome.solution
+        np.testing.assert_allclose(solutions["warm"], solutions["cold"], atol=1e-6)
+        # The arm moves as the model predicts but for a push it does not know.
+        a = solutions["warm"][:3] + (np.array([0.0, 3.0, -2.0]) if update >= 4 else 0.0)
+        q, v = q + settings.dt * v + 0.5 * settings.dt ** 2 * a, v + settings.dt * a
