@@ -35,6 +35,8 @@ import ctypes
 import json
 import os
 import platform
+import subprocess
+import sys
 import time
 import warnings
 from importlib import metadata
@@ -235,11 +237,30 @@ def replay(c: dict, states: list[np.ndarray]) -> dict:
     return run
 
 
-def real_time_factor(runs: int, solver: str = "snopt") -> dict:
+def closed_loop_walls(runs: int, solver: str) -> list[float]:
+    """Case 1 ``unknown``'s 5 s closed loop ``runs`` times in this process: simulate()'s
+    wall_time_s (Initialize and AdvanceTo, the diagram's build aside) of each."""
     c = configurations()[0]
-    walls = [simulate(c["arm"], c["q0"], np.zeros(3), c["qd"], 5.0, disturbances=[c["push"]],
-                      settings=MpcSettings(solver=solver)).wall_time_s for _ in range(runs)]
-    return {"wall_s": walls, "real_time_factor": 5.0 / float(np.median(walls))}
+    return [simulate(c["arm"], c["q0"], np.zeros(3), c["qd"], 5.0, disturbances=[c["push"]],
+                     settings=MpcSettings(solver=solver)).wall_time_s for _ in range(runs)]
+
+
+def real_time_factor(runs: int, solver: str = "snopt") -> dict:
+    """The real-time factor of Case 1 ``unknown`` (5 s / the median wall time), from one fresh
+    interpreter running the loop 1 + 3 ``runs`` times: the first run (the process's first
+    closed loop: kernels loaded, caches cold) is reported apart and left out of the median, and
+    the fresh process keeps what a benchmark ran before (CasADi's and IPOPT's solvers, their
+    threads) out of the measurement. On this 2-core VM a single 5 s loop varies by up to 1.8x
+    from run to run on a quiet machine, hence the many runs and the minimum beside the median."""
+    result = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--closed-loop",
+                             solver, "--runs", str(1 + 3 * runs)], check=True,
+                            capture_output=True, text=True)
+    walls = json.loads(result.stdout.strip().splitlines()[-1])
+    first, rest = walls[0], walls[1:]
+    return {"solver": solver, "first_wall_s": first, "wall_s": rest,
+            "real_time_factor": 5.0 / float(np.median(rest)),
+            "real_time_factor_best": 5.0 / float(np.min(rest)),
+            "real_time_factor_first": 5.0 / first}
 
 
 def main() -> None:
@@ -247,9 +268,15 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--updates", type=int, default=40)
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--closed-loop", metavar="SOLVER",
+                        help="only print Case 1's closed-loop wall times as JSON (real_time_factor"
+                             "'s child process)")
     options = parser.parse_args()
     # The thesis's qd = 0 lies beyond joint 2's limit on purpose (docs/formulation.md).
     warnings.simplefilter("ignore", UnreachableTargetWarning)
+    if options.closed_loop:
+        print(json.dumps(closed_loop_walls(options.runs, options.closed_loop)))
+        return
     runs, count = (1, 6) if options.quick else (options.runs, options.updates)
     load_start = os.getloadavg()
     rows, table = [], []
@@ -277,8 +304,10 @@ def main() -> None:
                  "ours (sqp) / this", "failed", "max |tau - ours (snopt)| N m"], table)
     loops = {solver: real_time_factor(runs, solver) for solver in ("snopt", "sqp")}
     loop = loops["snopt"]
-    print_table("Case 1 unknown, 5 s closed loop", ["solver", "median wall s", "real-time factor"],
-                [[solver, f"{np.median(r['wall_s']):.2f}", f"{r['real_time_factor']:.1f}"]
+    print_table("Case 1 unknown, 5 s closed loop, a fresh process (first run apart)",
+                ["solver", "median wall s", "real-time factor", "best", "first run"],
+                [[solver, f"{np.median(r['wall_s']):.3f}", f"{r['real_time_factor']:.1f}",
+                  f"{r['real_time_factor_best']:.1f}", f"{r['real_time_factor_first']:.1f}"]
                  for solver, r in loops.items()])
     RESULTS.mkdir(exist_ok=True)
     out = RESULTS / ("mpc_quick.json" if options.quick else "mpc.json")

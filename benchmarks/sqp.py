@@ -40,8 +40,8 @@ import numpy as np
 
 from common import print_table  # benchmarks/common.py: the script's own folder is on sys.path
 from mpc import (CasadiPeer, Ours, c_stdout_silenced, configurations, interleaved,
-                 recorded_states)
-from limb_mpc.diagrams.simulation import UnreachableTargetWarning, simulate
+                 real_time_factor, recorded_states)
+from limb_mpc.diagrams.simulation import UnreachableTargetWarning
 from limb_mpc.systems import sqp
 from limb_mpc.systems.mpc_problem import MpcProblem
 from limb_mpc.systems.mpc_settings import MpcSettings
@@ -159,11 +159,9 @@ def main() -> None:
     print_table("2. limb-mpc run case1 --variant unknown --jobs 1, whole process",
                 ["run", "median wall s"], [[name, f"{s:.2f}"] for name, s in process.items()])
 
-    case1 = configurations()[0]
-    walls = [simulate(case1["arm"], case1["q0"], np.zeros(3), case1["qd"], 5.0,
-                      disturbances=[case1["push"]], settings=MpcSettings(solver="sqp")).wall_time_s
-             for _ in range(runs)]
-    real_time = 5.0 / statistics.median(walls)
+    loop = real_time_factor(runs, "sqp")
+    out["case1_unknown_closed_loop_sqp"] = loop
+    real_time = loop["real_time_factor"]
 
     def find(configuration, solver):
         return next(r for r in rows if r["configuration"] == configuration
@@ -181,7 +179,10 @@ def main() -> None:
         ("thesis k = 20 median ms", find("thesis arm k = 20", "sqp+daqp")["median_ms"]),
         ("7-joint k = 5 median ms", spatial["median_ms"]),
         ("7-joint k = 5 p95 ms", spatial["p95_ms"]),
-        ("Case 1 unknown real-time factor (sqp)", real_time),
+        ("Case 1 unknown real-time factor (sqp), median", real_time),
+        ("Case 1 unknown real-time factor (sqp), best", loop["real_time_factor_best"]),
+        ("Case 1 unknown real-time factor (sqp), first run of the process",
+         loop["real_time_factor_first"]),
         ("whole process (sqp, figures) s", process["sqp"]),
     ]
     table = [[name, f"{value:.3f}"] for name, value in summary]
