@@ -104,20 +104,21 @@ class Ours:
 
     def __init__(self, c: dict, solver: str = "snopt"):
         self.problem = MpcProblem(c["arm"], MpcSettings(window_steps=c["k"], solver=solver))
-        self.qd, self.n, self.last = c["qd"], len(c["qd"]), None
+        self.qd, self.n, self.last, self.multipliers = c["qd"], len(c["qd"]), None, None
         self.initial = np.clip(np.ones(self.n), c["arm"].tau_lower, c["arm"].tau_upper)
 
     def step(self, x) -> tuple[float, np.ndarray | None]:
         p, n = self.problem, self.n
         start = time.perf_counter()
         p.load(x[:n], x[n:], self.qd, np.zeros(n), p.modelled_forces(0.0))
-        guess = p.rollout_guess(self.initial) if self.last is None else p.shifted_guess(self.last)
+        guess = (p.rollout_guess(self.initial) if self.last is None
+                 else p.shifted_guess(self.last, self.multipliers))
         outcome = p.solve(guess)
         if not outcome.success:
             outcome = p.solve(guess, relax_limits=True)
         elapsed = (time.perf_counter() - start) * 1e3
         if outcome.success:
-            self.last = outcome.solution
+            self.last, self.multipliers = outcome.solution, outcome.multipliers
         return elapsed, outcome.torque
 
 

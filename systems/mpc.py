@@ -95,6 +95,10 @@ class ModelPredictiveController(LeafSystem):
         # The last accepted solution (the next warm start) and whether there is one yet.
         self._guess_index = self.DeclareDiscreteState(problem.prog.num_vars())
         self._solved_index = self.DeclareDiscreteState(1)
+        # The SQP's multipliers at that solution (NaN where the solve gave none): the warm
+        # start is the Context's, so one diagram serves any number of Contexts.
+        self._multipliers_index = self.DeclareDiscreteState(
+            BasicVector(np.full(problem.k * n, np.nan)))
         status = np.full(SolverStatus.SIZE, np.nan)
         self._status_index = self.DeclareDiscreteState(BasicVector(status))
         # With a sensing delay of d periods: the torques set at the last d updates, oldest first,
@@ -184,7 +188,9 @@ class ModelPredictiveController(LeafSystem):
         held = last_torque if solved_before else problem.gravity_torque()
         # The first update starts from the initial torque (thesis Table 5: 1 N m), later ones
         # from the last solution shifted one step.
-        warm = (problem.shifted_guess(context.get_discrete_state(self._guess_index).get_value())
+        warm = (problem.shifted_guess(
+                    context.get_discrete_state(self._guess_index).get_value(),
+                    context.get_discrete_state(self._multipliers_index).get_value())
                 if solved_before else problem.rollout_guess(
                     context.get_discrete_state(self._torque_index).get_value()))
         outcome = solve_with_retries(problem, warm, held,
@@ -201,6 +207,8 @@ class ModelPredictiveController(LeafSystem):
             discrete_state.set_value(self._plan_index, np.zeros(3 * n + 2))
             return
         discrete_state.set_value(self._guess_index, outcome.solution)
+        discrete_state.set_value(self._multipliers_index, np.full(self.k * n, np.nan)
+                                 if outcome.multipliers is None else outcome.multipliers)
         discrete_state.set_value(self._solved_index, [1.0])
         discrete_state.set_value(self._plan_index, np.concatenate(
             [x[:n], x[n:], outcome.solution[self.problem.layout.a[0]], [t, 1.0]]))

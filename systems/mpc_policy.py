@@ -59,6 +59,7 @@ class UpdateOutcome:
     solver_code: float
     solve_time: float
     failures: int
+    multipliers: np.ndarray | None = None  # the solve's (SolveOutcome.multipliers)
 
     @classmethod
     def held(cls, torque: np.ndarray) -> "UpdateOutcome":
@@ -93,7 +94,7 @@ def solve_with_retries(problem: RetriedProblem, warm_guess: np.ndarray, held_tor
             assert outcome.torque is not None
             return UpdateOutcome(True, outcome.torque, outcome.solution, attempt,
                                  outcome.objective, outcome.iterations, code, solve_time,
-                                 failures)
+                                 failures, outcome.multipliers)
         failures += 1
         verdict = outcome.infeasible and (first_verdict_holds or attempt != Attempt.WARM_START)
         if relax and attempt != Attempt.RELAXED and (verdict or not attempts):

@@ -136,6 +136,9 @@ class SolveOutcome:
     solve_time: float  # wall-clock seconds in the solver
     infeasible: bool  # the solver reported the constraints infeasible
     relaxed: bool  # solved without the joint-angle limits
+    # The SQP's multipliers of the dynamics rows at the solution (k n), where its one-kernel
+    # iteration solved it (None otherwise): the next update's warm start with the solution.
+    multipliers: np.ndarray | None = None
 
 
 class MpcProblem:
@@ -206,10 +209,10 @@ class MpcProblem:
         # (systems.mpc_policy) hears the SQP out from a second guess before relaxing.
         self.infeasible_whatever_the_guess = settings.solver != "sqp"
         self._condensed = self._condensed_kernel() if own_solver and condensed_kernel else None
-        # The SQP's multipliers at the last solution, and the shifted guess made from it with
-        # the multipliers shifted alike (the next update's warm start, :meth:`shifted_guess`).
-        self._last_solution: np.ndarray | None = None
-        self._last_multipliers: np.ndarray | None = None
+        # The multipliers of the solve in progress (the kernel's iteration gives them), and the
+        # shifted guess made with multipliers shifted alike (:meth:`shifted_guess`): both live
+        # for one update only, the caller (the controller's Context) keeps them between.
+        self._solved_multipliers: np.ndarray | None = None
         self._warm: tuple[np.ndarray, np.ndarray] | None = None
 
     # ----------------------------------------------------------------------------- program
@@ -617,6 +620,7 @@ class MpcProblem:
         """Solve the loaded problem from ``guess`` (a decision vector); with ``relax_limits``,
         without the joint-angle limits (the torque limits stay), which are back afterwards."""
         start = time.perf_counter()
+        self._solved_multipliers = None
         if self._condensed_applies():
             result = self._solve_condensed(guess, relax_limits)
         else:
@@ -631,7 +635,7 @@ class MpcProblem:
             torque = np.minimum(np.maximum(solution[self.layout.tau[0]], self.model.tau_lower),
                                 self.model.tau_upper)
             return SolveOutcome(True, torque, solution, result.get_optimal_cost(), iterations,
-                                code, solve_time, False, relax_limits)
+                                code, solve_time, False, relax_limits, self._solved_multipliers)
         return SolveOutcome(False, None, None, math.nan, iterations, code, solve_time,
                             _infeasible(result), relax_limits)
 
@@ -695,7 +699,6 @@ class MpcProblem:
             return kernel.evaluate()
 
         warm = self._warm[1] if self._warm is not None and guess is self._warm[0] else None
-        self._last_solution = self._last_multipliers = None
         settings = self.settings
         outcome = sqp.solve_condensed(evaluate, guess, warm, settings.tolerance,
                                       int(settings.max_iterations))
@@ -704,7 +707,7 @@ class MpcProblem:
                                        iterations_used=outcome.iterations)
         result, multipliers = outcome
         if result.success:
-            self._last_solution, self._last_multipliers = result.x, multipliers
+            self._solved_multipliers = multipliers
         return sqp.ProgramResult(result)
 
     def description(self) -> ProblemDescription:
@@ -773,16 +776,18 @@ class MpcProblem:
             guess[torque_indices] = torque
         return guess
 
-    def shifted_guess(self, solution: np.ndarray) -> np.ndarray:
-        """The last solution moved one step earlier (the receding horizon's warm start)."""
+    def shifted_guess(self, solution: np.ndarray, multipliers=None) -> np.ndarray:
+        """The last solution moved one step earlier (the receding horizon's warm start). With
+        that solution's ``multipliers`` (:attr:`SolveOutcome.multipliers`), they are shifted
+        alike and warm-start the SQP's first iteration from this guess (its curvature term: the
+        iteration is then Newton's, not Gauss-Newton's)."""
         guess = np.array(solution, dtype=float)
         for series in (self.layout.a, self.layout.tau):
             for y in range(len(series) - 1):
                 guess[series[y]] = solution[series[y + 1]]
-        if self._last_multipliers is not None and np.array_equal(solution, self._last_solution):
-            # The SQP's multipliers of the same solution, shifted alike, warm-start the first
-            # iteration's curvature: that iteration is then Newton's, not Gauss-Newton's.
-            by_step = self._last_multipliers.reshape(self.k, self.n)
+        self._warm = None
+        if multipliers is not None and np.all(np.isfinite(multipliers)):
+            by_step = np.asarray(multipliers, float).reshape(self.k, self.n)
             self._warm = (guess, np.concatenate([by_step[1:], by_step[-1:]]).reshape(-1))
         return guess
 

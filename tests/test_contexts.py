@@ -1,10 +1,12 @@
 """Everything an update remembers lives in the Context: one diagram serves two closed loops."""
 
 import numpy as np
+import pytest
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
 from limb_mpc.diagrams.simulation import build_diagram, default_simulator_config
 from limb_mpc.systems.disturbances import Disturbance
+from limb_mpc.systems.mpc_settings import MpcSettings
 from limb_mpc.systems.mpc_status import SolverStatus
 
 # Case 1's unknown 4 N push up at the elbow, brought forward so a short run sees it.
@@ -30,20 +32,23 @@ def _simulator(handles, context=None) -> Simulator:
     return simulator
 
 
-def test_two_contexts_of_one_diagram_advanced_alternately_match_two_diagrams(limb, q0):
+@pytest.mark.parametrize("solver", ["snopt", "sqp"])
+def test_two_contexts_of_one_diagram_advanced_alternately_match_two_diagrams(limb, q0, solver):
     """Two closed loops from different starts share one diagram (one controller, one problem),
     each with its own Context and Simulator, advanced in turn: their logged q, v, tau and
     solver status equal, to the bit, those of two diagrams of their own. A warm start, a torque
     or a loaded update that leaked between Contexts would show."""
     starts = [np.array(q0, float), np.array(q0, float) + np.array([-0.3, 0.2, -0.1])]
     zeros = np.zeros(3)
-    shared = build_diagram(limb, starts[0], zeros, zeros, disturbances=[Disturbance(**PUSH)])
+    settings = MpcSettings(solver=solver)
+    shared = build_diagram(limb, starts[0], zeros, zeros, disturbances=[Disturbance(**PUSH)],
+                           settings=settings)
     contexts = [shared.diagram.CreateDefaultContext() for _ in starts]
     arm_context = shared.arm.GetMyMutableContextFromRoot(contexts[1])
     arm_context.SetContinuousState(np.concatenate([starts[1], zeros]))
     together = [_simulator(shared, context) for context in contexts]
-    alone_handles = [build_diagram(limb, start, zeros, zeros, disturbances=[Disturbance(**PUSH)])
-                     for start in starts]
+    alone_handles = [build_diagram(limb, start, zeros, zeros, disturbances=[Disturbance(**PUSH)],
+                                   settings=settings) for start in starts]
     alone = [_simulator(handles) for handles in alone_handles]
     for stop in STOPS:
         for simulator in together:

@@ -207,27 +207,27 @@ def test_past_the_joint_stops_the_generic_iteration_solves_with_the_stops_moment
 
 
 def test_the_shifted_guess_of_the_last_solution_carries_its_multipliers_shifted():
-    """Only the shifted guess of the last solution carries that solution's multipliers,
-    shifted one step as the guess is, and a solve started with them reaches the cold start's
-    solution (the thesis arm from its q0, pushed from the fifth update on by what the model
-    does not know, so each shifted guess is off)."""
+    """The shifted guess made with a solution's multipliers (SolveOutcome.multipliers) carries
+    them shifted one step as the guess is, one made without carries none, and a solve started
+    with them reaches the cold start's solution (the thesis arm from its q0, pushed from the
+    fifth update on by what the model does not know, so each shifted guess is off)."""
     limb = ArmParameters.upper_limb_50th()
     settings = MpcSettings(window_steps=2, solver="sqp")
     warm, cold = MpcProblem(limb, settings), MpcProblem(limb, settings)
     if warm._condensed is None:
         pytest.skip("the condensed kernel needs a C compiler")
     q, v = np.array([1.39623, -0.6108, 0.26179]), np.zeros(3)
-    solutions, older = {}, None
+    solutions, multipliers = {}, None
     for update in range(12):
         for name, problem in (("warm", warm), ("cold", cold)):
             problem.load(q, v, np.zeros(3), np.zeros(3), problem.modelled_forces(0.0))
             if name not in solutions:
                 guess = problem.rollout_guess(np.ones(3))
             elif name == "warm":
-                if older is not None:  # an older solution's shifted guess carries nothing
-                    assert problem._warm[0] is not problem.shifted_guess(older)
-                guess = problem.shifted_guess(solutions[name])
-                by_step = problem._last_multipliers.reshape(2, 3)
+                problem.shifted_guess(solutions[name])  # without multipliers: carries none
+                assert problem._warm is None
+                guess = problem.shifted_guess(solutions[name], multipliers)
+                by_step = multipliers.reshape(2, 3)
                 assert problem._warm[0] is guess
                 np.testing.assert_array_equal(
                     problem._warm[1], np.concatenate([by_step[1:], by_step[-1:]]).ravel())
@@ -237,7 +237,8 @@ def test_the_shifted_guess_of_the_last_solution_carries_its_multipliers_shifted(
             outcome = problem.solve(guess)
             assert outcome.success
             if name == "warm":
-                older = solutions.get(name)
+                assert outcome.multipliers is not None and outcome.multipliers.shape == (6,)
+                multipliers = outcome.multipliers
             solutions[name] = outcome.solution
         np.testing.assert_allclose(solutions["warm"], solutions["cold"], atol=1e-6)
         # The arm moves as the model predicts but for a push it does not know.
