@@ -25,7 +25,6 @@ of six states: a smoke test, not a measurement).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -38,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import print_table  # benchmarks/common.py: the script's own folder is on sys.path
+from common import print_table, write_results  # benchmarks/common.py: the script's own folder is on sys.path
 from mpc import (CasadiPeer, Ours, c_stdout_silenced, configurations, interleaved,
                  real_time_factor, recorded_states)
 from limb_mpc.diagrams.simulation import UnreachableTargetWarning
@@ -187,14 +186,8 @@ def main() -> None:
     ]
     table = [[name, f"{value:.3f}"] for name, value in summary]
     out["summary"] = [dict(zip(("measure", "value"), row)) for row in table]
-    out["machine"]["load_average_end"] = list(os.getloadavg())
     print_table("3. Summary", ["measure", "measured"], table)
-    print(f"\nload average: start {out['machine']['load_average_start']}, "
-          f"end {out['machine']['load_average_end']}")
-    RESULTS.mkdir(exist_ok=True)
-    path = RESULTS / ("sqp_quick.json" if options.quick else "sqp.json")
-    path.write_text(json.dumps(out, indent=2) + "\n")
-    print(f"wrote {path}")
+    write_results(out, RESULTS / ("sqp_quick.json" if options.quick else "sqp.json"))
 
 
 if __name__ == "__main__":

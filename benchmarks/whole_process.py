@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import print_table  # benchmarks/common.py: the script's own folder is on sys.path
+from common import print_table, write_results  # benchmarks/common.py: the script's own folder is on sys.path
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
@@ -217,13 +217,8 @@ def main() -> None:
     print(f"   a fresh interpreter importing what a spawned worker imports before its job: "
           f"{out['worker_imports']['median_wall_s']:.2f} s wall, "
           f"{out['worker_imports']['median_cpu_s']:.2f} s CPU")
-    out["machine"]["load_average_end"] = list(os.getloadavg())
-    print(f"\nload average: start {out['machine']['load_average_start']}, "
-          f"end {out['machine']['load_average_end']}")
-    RESULTS.mkdir(exist_ok=True)
-    path = RESULTS / ("whole_process_quick.json" if options.quick else "whole_process.json")
-    path.write_text(json.dumps(out, indent=2) + "\n")
-    print(f"wrote {path}")
+    write_results(out, RESULTS / ("whole_process_quick.json" if options.quick
+                                  else "whole_process.json"))
 
 
 if __name__ == "__main__":
