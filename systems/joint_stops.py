@@ -176,6 +176,29 @@ def passive_moment_derivatives(stops: JointStops, q, v):
     return moment, by_angle, by_speed
 
 
+def passive_moment_curvature(stops: JointStops, q, v):
+    """(d2P/dq2, d2P/dq dv), (n,) or (k, n) each: the moment's second derivatives (d2P/dv2 is
+    zero, P being linear in v), each joint's own. With d the overshoot, x = d / b, s(x) the
+    smooth step and g = sign K d - D v, P = s g, so d2P/dq2 = s'' g / b^2 + 2 sign K s' / b and
+    d2P/dq dv = sign D s' / b (dd/dq = -sign), with s'' = 6 - 12 x inside the band and every
+    derivative of s zero past it."""
+    q, v = np.asarray(q, float), np.asarray(v, float)
+    K, D, b = stops.stiffness, stops.damping, stops.band
+    by_angle, across = np.zeros_like(q), np.zeros_like(q)
+    for overshoot, sign in ((q - stops.q_upper, -1.0), (stops.q_lower - q, 1.0)):
+        past = overshoot > 0
+        if not past.any():
+            continue
+        d = np.where(past, overshoot, 0.0)
+        x = d / b
+        within = past & (x < 1.0)
+        ds = np.where(within, 6.0 * x * (1.0 - x), 0.0)
+        d2s = np.where(within, 6.0 - 12.0 * x, 0.0)
+        by_angle += d2s * (sign * K * d - D * v) / b ** 2 + 2.0 * sign * K * ds / b
+        across += sign * D * ds / b
+    return by_angle, across
+
+
 def stop_potential_energy(stops: JointStops, q) -> float:
     """sum_i U(d_i) over both stops of every joint (J): the stiffness part's potential, so that
     kinetic + gravitational + this energy is conserved when the damping is zero."""

@@ -59,7 +59,8 @@ from pydrake.solvers import (
 from limb_mpc.systems import condensed_step, dynamics, kernels, sqp
 from limb_mpc.systems.arm_parameters import ArmParameters
 from limb_mpc.systems.disturbances import Disturbance, force_vector, mean_force_vector
-from limb_mpc.systems.joint_stops import JointStops, passive_moment, passive_moment_derivatives
+from limb_mpc.systems.joint_stops import (JointStops, passive_moment, passive_moment_curvature,
+                                          passive_moment_derivatives)
 from limb_mpc.systems.mpc_settings import MpcSettings
 from limb_mpc.systems.strength import Strength
 
@@ -496,6 +497,17 @@ class MpcProblem:
         hessian = (self._curvature_by_differences(rows, weights)
                    if self.curvature_evaluator is None
                    else self.curvature_evaluator.evaluate(rows, weights))
+        stops = self.joint_stops
+        if stops is not None and not stops.inside(rows[:, :n]):
+            # r_y holds -P(q_y, v_y), each joint's own: -lambda_yi times its second
+            # derivatives (the kernels hold the arm's terms alone). Stiff past a stop, without
+            # them the steps there crawl (hold_fatigue's arm giving way: 500 iterations).
+            by_angle, across = passive_moment_curvature(stops, rows[:, :n], rows[:, n:2 * n])
+            hessian = hessian.copy()
+            joints = np.arange(n)
+            hessian[:, joints, joints] -= weights * by_angle
+            hessian[:, joints, n + joints] -= weights * across
+            hessian[:, n + joints, joints] -= weights * across
         result = np.zeros((size, size))
         result[:k * n, :k * n] = maps.reshape(3 * n * k, k * n).T @ (
             hessian @ maps).reshape(3 * n * k, k * n)

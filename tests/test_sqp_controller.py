@@ -223,13 +223,16 @@ def test_the_consistent_point_is_the_models_rollout_of_the_torques():
     assert np.max(np.abs(problem.residual(x)[0])) < 1e-9
 
 
+@pytest.mark.parametrize("stops", [False, True])
 @pytest.mark.parametrize("route", ["curvature kernel", "differences of the jacobian"])
 @pytest.mark.parametrize("arm", ["thesis", "7joint"])
-def test_curvature_is_the_derivative_of_the_jacobians_transpose_times_the_multipliers(arm, route):
+def test_curvature_is_the_derivative_of_the_jacobians_transpose_times_the_multipliers(
+        arm, route, stops):
     """The Hessian of lambda^T r the SQP adds, by either of its routes (the compiled curvature
     kernel, the residual kernel's Jacobian differenced), against central differences of
-    J(x)^T lambda (J the kernel's exact Jacobian): an independent route to the same second
-    derivatives."""
+    J(x)^T lambda (J the kernel's exact Jacobian, the joint stops' moment in it): an
+    independent route to the same second derivatives. With stops, the predicted angles are
+    spread across the stops' bands, where their moment curves."""
     params = (ArmParameters.upper_limb_50th() if arm == "thesis"
               else ArmParameters.spatial_arm_7dof())
     n, k = params.num_joints, 3
@@ -237,7 +240,8 @@ def test_curvature_is_the_derivative_of_the_jacobians_transpose_times_the_multip
     push = (Disturbance(**{**THESIS_PUSH, "kind": "known"}, start=0.0) if arm == "thesis" else
             Disturbance(profile="constant", magnitude=10.0, direction=[0.0, 0.8, 0.6], link=5,
                         point=[0.0, -0.123687, 0.0], start=0.0, end=1.0, kind="known"))
-    problem = MpcProblem(params, MpcSettings(window_steps=k, solver="sqp"), known=[push])
+    problem = MpcProblem(params, MpcSettings(window_steps=k, solver="sqp"), known=[push],
+                         joint_stops=JointStopsConfig().resolve(params) if stops else None)
     if route == "curvature kernel":
         if problem.curvature_evaluator is None:
             pytest.skip("the curvature kernel needs a C compiler")
@@ -245,8 +249,13 @@ def test_curvature_is_the_derivative_of_the_jacobians_transpose_times_the_multip
         problem.curvature_evaluator = None
     rng = np.random.default_rng(7)
     q0 = np.clip(rng.normal(size=n), params.q_lower, params.q_upper)
+    if stops:  # every joint a few hundredths of a rad past its upper stop, inside the band
+        q0 = params.q_upper + rng.uniform(0.005, 0.03, size=n)
     problem.load(q0, rng.normal(size=n), np.zeros(n), np.zeros(n), problem.modelled_forces(0.0))
     x = rng.normal(size=problem.prog.num_vars())
+    if stops:  # small accelerations keep the predicted angles in the bands
+        x[:k * n] *= 1e-2
+        assert not problem.joint_stops.inside(problem.kernel_rows(x)[:, :n])
     multipliers = rng.normal(size=k * n)
     curvature = problem.curvature(x, multipliers)
     step = 1e-6
