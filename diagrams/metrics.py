@@ -362,7 +362,7 @@ def variant_metrics(arrays: dict, wall_time_s: float) -> dict:
     ``solve_time_ms_p95`` (ms), ``wall_time_s`` (s). Undefined values are ``None``, never NaN.
 
     With the desired-state arrays of a run (``desired_times``, ``desired_postures``,
-    ``desired_targets``, ``hand``; limb_mpc.scenarios.targets.desired_arrays) the angle errors
+    ``desired_targets``, ``hand``; limb_mpc.diagrams.runner.variant_arrays) the angle errors
     are taken against the posture active at each sample (a reaching task's changes), settling is
     looked for after the last change, and two scalars are added: ``final_hand_error`` and
     ``rms_hand_error`` (m), the hand's distance from its target at the end and its RMS.

@@ -48,7 +48,7 @@ import numpy as np
 from limb_mpc.diagrams.simulation import build_diagram, compile_kernels
 from limb_mpc.systems.mpc_problem import MpcProblem
 
-__all__ = ["KEPT", "BuiltParts", "part_key"]
+__all__ = ["KEPT", "BuiltParts", "diagram_key", "part_key"]
 
 # Parts kept of each kind: a sweep's variants at a point (three bundled at most) and a few more.
 KEPT = 8
@@ -57,8 +57,9 @@ KEPT = 8
 def part_key(value) -> str:
     """A text equal for two values exactly when they hold the same data: a dataclass by its
     type and the fields it compares (a cache a field keeps, such as ``ArmParameters.derived``,
-    is left out), an array by its type, shape and bytes, a float by its exact repr, containers
-    item by item; any other object by its pickled bytes."""
+    is left out), a Drake config struct by its fields, an array by its type, shape and bytes, a
+    float by its exact repr, containers item by item; any other object by its pickled
+    bytes."""
     return repr(_canonical(value))
 
 
@@ -73,6 +74,10 @@ def _canonical(value):
         return (type(value).__module__, type(value).__qualname__,
                 tuple((f.name, _canonical(getattr(value, f.name)))
                       for f in dataclasses.fields(value) if f.compare))
+    if isinstance(getattr(type(value), "__fields__", None), tuple):
+        # A Drake config struct (SimulatorConfig): its serialised fields, as yaml writes them.
+        return (type(value).__qualname__, tuple((f.name, _canonical(getattr(value, f.name)))
+                                                for f in type(value).__fields__))
     if isinstance(value, (list, tuple)):
         return (type(value).__name__, tuple(_canonical(item) for item in value))
     if isinstance(value, dict):
@@ -127,21 +132,28 @@ class BuiltParts:
             model, settings, measured, known, residual_evaluator=residual_evaluator,
             joint_stops=joint_stops, strength=strength))
 
-    def diagram(self, arguments: dict):
-        """The :class:`~limb_mpc.diagrams.simulation.ArmDiagram` that ``build_diagram(**arguments)``
-        would build (its kernels and problem from this object), or one built before from the
-        same arguments (but ``q0`` and ``v0`` where the diagram does not start from them): the
-        caller sets the arm's state in the Context it makes (module docstring). A diagram handed
-        out again has its problem restored as a fresh one
+    def diagram(self, loop):
+        """The :class:`~limb_mpc.diagrams.simulation.ArmDiagram` that ``build_diagram(loop)``
+        would build (its kernels and problem from this object), or one built before from a loop
+        that differs only in what a run's Context holds (:func:`diagram_key`): the caller sets
+        the arm's state in the Context it makes (module docstring). A diagram handed out again
+        has its problem restored as a fresh one
         (:meth:`~limb_mpc.systems.mpc.ModelPredictiveController.restore_problem`)."""
-        settings = arguments.get("settings")
-        starts_from_state = settings is not None and (settings.sensing is not None
-                                                       or settings.observer is not None)
-        key = {name: value for name, value in arguments.items()
-               if starts_from_state or name not in ("q0", "v0")}
         reused = self.reused["diagram"]
-        handles = self._get("diagram", tuple(sorted(key.items())),
-                            lambda: build_diagram(**arguments, parts=self))
+        handles = self._get("diagram", diagram_key(loop),
+                            lambda: build_diagram(loop, parts=self))
         if self.reused["diagram"] > reused:
             handles.controller.restore_problem()
         return handles
+
+
+def diagram_key(loop):
+    """The part of a :class:`~limb_mpc.scenarios.closed_loop.ClosedLoop` its diagram is built
+    from: the loop less its duration, its integrator's settings, its speed bound and what the
+    run reports (these are the Simulator's and the monitor's), and less its initial state,
+    which a fresh Context takes, unless sensing or an observer start from it."""
+    settings = loop.controller
+    starts_from_state = settings.sensing is not None or settings.observer is not None
+    kept = {} if starts_from_state else {"initial_q": None, "initial_v": None}
+    return dataclasses.replace(loop, duration=0.0, simulator=None, max_speed=0.0,
+                               hand_point=None, desired_targets=None, **kept)

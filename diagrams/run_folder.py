@@ -22,7 +22,7 @@ update, whose C columns are named by ``solver_status_columns`` (C,) (the names o
 (n,) m, the ``a`` column; per disturbance ``disturbance_windows`` (m, 2) [start, end] s,
 ``disturbance_kinds`` (m,) text, ``disturbance_links`` (m,) 1-based and ``disturbance_points``
 (m, 3) m, where it acts in its link's DH frame. Written when present (:data:`OPTIONAL_ARRAY_KEYS`,
-described in :func:`limb_mpc.scenarios.targets.desired_arrays`): the desired postures of a
+described in :func:`limb_mpc.diagrams.runner.variant_arrays`): the desired postures of a
 reaching task and the times they become active, their hand targets and the hand's position;
 with a disturbance observer, its ``disturbance_estimate`` (N, n) N m and the ``external_torque``
 (N, n) N m the pushes really put on the joints, sum_p J_p(q)^T F_p at each sample; with

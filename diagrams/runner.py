@@ -15,7 +15,6 @@ a run afterwards (the animations of ``limb-mpc animate``) live beside it, in
 """
 
 import contextlib
-import copy
 import errno
 import json
 import os
@@ -32,13 +31,13 @@ import numpy as np
 from limb_mpc.diagrams.run_folder import (ARRAY_KEYS, METRICS_FILE, SCENARIO_FILE,
                                          TIMESERIES_FILE, json_safe, write_run)
 from limb_mpc.diagrams.simulation import UnreachableTargetWarning, simulate
+from limb_mpc.scenarios.closed_loop import ClosedLoop, closed_loop
 from limb_mpc.scenarios.errors import ScenarioError
 from limb_mpc.scenarios.loading import load_and_validate, locate_scenario, scenario_label
 from limb_mpc.scenarios.schema import Scenario
 from limb_mpc.diagrams import pool
 from limb_mpc.diagrams.pool import check_jobs, default_jobs, run_on_pool
 from limb_mpc.diagrams.stopping import raise_if_stopped, signals_held
-from limb_mpc.scenarios.targets import desired_arrays
 from limb_mpc.scenarios.work import CAPS
 from limb_mpc.scenarios.writing import resolved_document
 
@@ -50,6 +49,7 @@ __all__ = [
     "VariantRun",
     "RunSummary",
     "RunError",
+    "simulate_loop",
     "simulate_scenario",
     "variant_arrays",
     "default_jobs",
@@ -85,14 +85,13 @@ class RunSummary:
     figures: list = field(default_factory=list)
 
 
-def variant_arrays(s: Scenario, result) -> dict:
+def variant_arrays(loop: ClosedLoop, result) -> dict:
     """The ``timeseries.npz`` arrays of one variant (every key of
-    :data:`limb_mpc.diagrams.run_folder.ARRAY_KEYS`, described there), from its scenario and its
-    :class:`limb_mpc.diagrams.simulation.SimulationResult`."""
+    :data:`limb_mpc.diagrams.run_folder.ARRAY_KEYS`, described there), from its closed loop and
+    its :class:`limb_mpc.diagrams.simulation.SimulationResult`: nothing is resolved again."""
     from limb_mpc.systems.mpc_status import SolverStatus
 
-    plant = s.plant()
-    d = s.disturbances
+    plant, d = loop.arm, loop.disturbances
     return {
         "t": np.asarray(result.t, float),
         "q": np.asarray(result.q, float),
@@ -102,7 +101,7 @@ def variant_arrays(s: Scenario, result) -> dict:
         "solver_t": np.asarray(result.solver_t, float),
         "solver_status": np.asarray(result.solver_status, float),
         "solver_status_columns": np.array(SolverStatus.NAMES),
-        "qd": np.asarray(s.desired_q, float),
+        "qd": np.array(loop.postures[0], float),
         "tau_lower": np.array(plant.tau_lower),
         "tau_upper": np.array(plant.tau_upper),
         "q_lower": np.array(plant.q_lower),
@@ -113,22 +112,42 @@ def variant_arrays(s: Scenario, result) -> dict:
         "disturbance_points": np.array([x.local_point(plant) for x in d],
                                        float).reshape(-1, 3),
         "link_lengths": np.array(plant.a),
-        **desired_arrays(s, result.q),  # the desired postures, hand targets and hand positions
-        **_observer_arrays(s, result),
-        **_fatigue_arrays(s, result),
+        **_desired_arrays(loop, result.q),
+        **_observer_arrays(loop, result),
+        **_fatigue_arrays(loop, result),
     }
 
 
-def _fatigue_arrays(s: Scenario, result) -> dict:
+def _desired_arrays(loop: ClosedLoop, q) -> dict:
+    """``desired_times`` (K,) s, when each desired posture becomes active; ``desired_postures``
+    (K, n) rad; ``desired_targets`` (K, 3) m, each one's hand target (a 2-D target with the
+    plane's z; for a posture, its hand position); ``hand`` (N, 3) m, the hand point's world
+    position at each logged posture ``q`` (N, n)."""
+    from limb_mpc.systems import dynamics
+    from limb_mpc.systems.posture import hand_position
+
+    arm, point, postures = loop.arm, loop.hand_point, loop.postures
+    times = [0.0] if loop.desired_times is None else loop.desired_times
+    targets = (loop.desired_targets if loop.desired_targets is not None
+               else [hand_position(arm, posture, point) for posture in postures])
+    q = np.atleast_2d(np.asarray(q, float))
+    hands = np.array([dynamics.point_position(arm, row, arm.num_joints, point) for row in q])
+    return {"desired_times": np.asarray(times, float),
+            "desired_postures": np.asarray(postures, float).reshape(len(times), arm.num_joints),
+            "desired_targets": np.asarray(targets, float).reshape(len(times), 3),
+            "hand": hands.reshape(len(q), 3)}
+
+
+def _fatigue_arrays(loop: ClosedLoop, result) -> dict:
     """With fatigue or strength surfaces: the residual capacity (N, 2n; ones when the muscles
     never tire) and compartments (N, 4n, with fatigue) as logged, and the fresh strength (N, n
     each) at each logged state."""
-    strength = s.strength()
+    strength = loop.strength
     if result.capacity is None and strength is None:
         return {}
     from limb_mpc.systems.fatigue_system import fresh_strength
 
-    plant = s.plant()
+    plant = loop.arm
     n = plant.num_joints
     fresh = [fresh_strength(plant, q, v, strength) for q, v in zip(result.q, result.v)]
     shape = (len(result.t), n)
@@ -141,15 +160,15 @@ def _fatigue_arrays(s: Scenario, result) -> dict:
     return arrays
 
 
-def _observer_arrays(s: Scenario, result) -> dict:
+def _observer_arrays(loop: ClosedLoop, result) -> dict:
     """With an observer: its estimate and the external joint torque it estimates, the pushes'
     sum_p J_p(q)^T F_p at each logged sample (their forces as logged)."""
     if result.disturbance_estimate is None:
         return {}
     from limb_mpc.systems import dynamics
 
-    plant = s.plant()
-    points = [(d.link, d.local_point(plant)) for d in s.disturbances]
+    plant = loop.arm
+    points = [(d.link, d.local_point(plant)) for d in loop.disturbances]
     forces = np.asarray(result.force, float).reshape(len(result.t), len(points), 3)
     external = np.array([
         dynamics.generalized_force(plant, q, [dynamics.PointForce(link, point, force)
@@ -160,39 +179,37 @@ def _observer_arrays(s: Scenario, result) -> dict:
             "external_torque": external.reshape(len(result.t), plant.num_joints)}
 
 
-def simulate_scenario(s: Scenario, name: str = "", progress: Callable | None = None,
-                      parts=None) -> VariantRun:
-    """Simulate one resolved, validated scenario (see :func:`limb_mpc.diagrams.simulation.simulate`,
-    which calls ``progress(simulated_s, wall_s)`` as it goes); ``parts`` (a
-    :class:`limb_mpc.diagrams.reuse.BuiltParts`) lends it what earlier runs built."""
+def simulate_loop(loop: ClosedLoop, name: str = "", progress: Callable | None = None,
+                  parts=None) -> VariantRun:
+    """Simulate one closed loop (see :func:`limb_mpc.diagrams.simulation.simulate`, which calls
+    ``progress(simulated_s, wall_s)`` as it goes) and make its arrays from the same loop;
+    ``parts`` (a :class:`limb_mpc.diagrams.reuse.BuiltParts`) lends it what earlier runs
+    built."""
     with warnings.catch_warnings():
-        # validate_scenario has already reported an unreachable desired_q, by its key path.
+        # The loader has already reported an unreachable desired_q, by its key path.
         warnings.simplefilter("ignore", UnreachableTargetWarning)
-        times, postures = s.desired_schedule()
-        reaching = len(times) > 1  # a reaching task: the postures in turn
-        result = simulate(
-            s.plant(), s.initial_q, s.initial_v, postures if reaching else s.desired_q,
-            s.duration, vd=s.desired_v, desired_times=times if reaching else None,
-            disturbances=s.disturbances, settings=s.controller,
-            model=s.model() if s.controller_arm is not None else None,
-            simulator_config=s.simulator, log_period=s.log_period, max_speed=s.max_speed,
-            joint_stops=s.plant_joint_stops(), model_joint_stops=s.model_joint_stops(),
-            fatigue=s.fatigue(), strength=s.strength(), progress=progress, parts=parts)
-    return VariantRun(name=name, arrays=variant_arrays(s, result),
+        result = simulate(loop, progress=progress, parts=parts)
+    return VariantRun(name=name, arrays=variant_arrays(loop, result),
                       wall_time_s=float(result.wall_time_s), diverged_at=result.diverged_at,
                       divergence_reason=result.divergence_reason)
 
 
+def simulate_scenario(s: Scenario, name: str = "", progress: Callable | None = None,
+                      parts=None) -> VariantRun:
+    """:func:`simulate_loop` of a resolved, validated scenario's closed loop."""
+    return simulate_loop(closed_loop(s), name, progress, parts)
+
+
 def _run_variant(job: tuple, report: Callable | None = None) -> VariantRun:
-    """A job: ``(variant name, Scenario)``, the variant resolved and validated in the main
+    """A job: ``(variant name, ClosedLoop)``, the variant resolved and validated in the main
     process (pickled to a worker as it is), simulated without being read or checked again. Its
     progress goes to ``report(simulated_s, wall_s)``, or in a pool worker whose main process
     listens, to it as ``(name, simulated_s, wall_s)`` (:func:`limb_mpc.diagrams.pool.report`)."""
-    name, scenario = job
+    name, loop = job
     if report is None and pool.reporting():
         def report(simulated_s, wall_s):
             pool.report(name, simulated_s, wall_s)
-    return simulate_scenario(scenario, name, progress=report)
+    return simulate_loop(loop, name, progress=report)
 
 
 @dataclass
@@ -203,6 +220,7 @@ class PreparedRun:
     source: Path
     base: Scenario
     variants: list  # [(name, Scenario)]
+    loops: dict  # variant name -> its ClosedLoop, resolved once
     warnings: dict  # variant name -> [warning]
     out: Path
     sets: list
@@ -278,13 +296,13 @@ def prepare_run(path_or_name, out=None, variants: Sequence[str] | None = None,
     warnings = {variant_name: warnings for variant_name, _, warnings in checked}
     given = Path(out) if out is not None else Path("runs") / name
     out = _output_folder(given)
-    return PreparedRun(name, source, base, resolved, warnings, out, list(sets),
+    loops = {variant_name: closed_loop(scenario) for variant_name, scenario in resolved}
+    return PreparedRun(name, source, base, resolved, loops, warnings, out, list(sets),
                        scenario_label(path_or_name), link=given if given != out else None)
 
 
 def _simulate_all(prepared: PreparedRun, jobs: int, progress, variant_progress=None) -> dict:
-    # A copy of each variant, as a worker gets one: the prepared run is written afterwards.
-    jobs_list = [(name, copy.deepcopy(s)) for name, s in prepared.variants]
+    jobs_list = [(name, prepared.loops[name]) for name, _ in prepared.variants]
     total, runs = len(jobs_list), {}
     if jobs <= 1:
         for job in jobs_list:

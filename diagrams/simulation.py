@@ -1,46 +1,41 @@
-"""Wire the arm, the disturbances and the controller in a DiagramBuilder and run them headless."""
+"""Wire the arm, the disturbances and the controller in a DiagramBuilder and run them headless.
+
+Both take a :class:`~limb_mpc.scenarios.closed_loop.ClosedLoop`, everything the loop is built
+from, resolved once; ``simulate`` also keeps a keyword form for scripts
+(``simulate(arm, q0, v0, qd, duration, ...)``, the arguments of :meth:`ClosedLoop.of`).
+"""
 
 import math
 import time
-import warnings
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
-from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
+from limb_mpc.scenarios.closed_loop import (ClosedLoop, UnreachableTargetWarning,
+                                            unreachable_targets, warn_unreachable)
+from limb_mpc.scenarios.schema import default_simulator_config
+from limb_mpc.scenarios.work import RunBudget, run_budget
 from limb_mpc.systems import kernels
-from limb_mpc.systems.arm_parameters import ArmParameters
 from limb_mpc.systems.arm_system import RecursiveLagrangianArm
 from limb_mpc.systems.desired_state import DesiredStateSchedule
-from limb_mpc.systems.disturbances import Disturbance, DisturbanceSource
-from limb_mpc.systems.fatigue import FatigueParameters
+from limb_mpc.systems.disturbances import DisturbanceSource
 from limb_mpc.systems.fatigue_system import MuscleFatigue
-from limb_mpc.systems.joint_stops import JointStops
-from limb_mpc.systems.mpc import ModelPredictiveController, MpcSettings
+from limb_mpc.systems.mpc import ModelPredictiveController
+from limb_mpc.systems.mpc_settings import MpcSettings
 from limb_mpc.systems.mpc_status import SolverStatus
 from limb_mpc.systems.observer import DisturbanceObserver
 from limb_mpc.systems.sensing import SensedState
-from limb_mpc.systems.strength import Strength
 
-__all__ = ["ArmDiagram", "SimulationResult", "UnreachableTargetWarning", "unreachable_targets",
-           "PROGRESS_PERIOD_S", "build_diagram", "compile_kernels", "simulate", "state_divergence"]
+__all__ = ["ArmDiagram", "ClosedLoop", "SimulationResult", "UnreachableTargetWarning",
+           "unreachable_targets", "default_simulator_config", "PROGRESS_PERIOD_S",
+           "build_diagram", "compile_kernels", "simulate", "state_divergence"]
 
 # A simulation's ``progress`` is called at most this often (s of wall time): often enough for
 # a line that moves, rare enough to cost nothing beside the integrator's steps.
 PROGRESS_PERIOD_S = 0.2
-
-
-def default_simulator_config() -> SimulatorConfig:
-    """Runge-Kutta 3 with error control at accuracy 1e-6, steps of at most 0.01 s (a new object)."""
-    return SimulatorConfig(integration_scheme="runge_kutta3", accuracy=1e-6, max_step_size=0.01)
-
-
-class UnreachableTargetWarning(UserWarning):
-    """A desired joint angle outside the arm's joint limits: the controller's angle constraints
-    keep the joint from reaching it (the thesis's own qd_2 = 0 is one, see docs/formulation.md)."""
 
 
 @dataclass
@@ -83,73 +78,63 @@ class SimulationResult:
     compartments: np.ndarray | None = None
 
 
-def build_diagram(arm: ArmParameters, q0, v0, qd, vd=None,
-                  disturbances: Sequence[Disturbance] = (),
-                  settings: MpcSettings | None = None, model: ArmParameters | None = None,
-                  log_period: float = 0.01, solver=None, desired_times=None,
-                  joint_stops: JointStops | None = None,
-                  model_joint_stops: JointStops | None = None,
-                  fatigue: FatigueParameters | None = None,
-                  strength: Strength | None = None, parts=None) -> ArmDiagram:
-    """The closed loop of thesis Figure 1, every subsystem and port named.
+def build_diagram(loop: ClosedLoop, solver=None, parts=None) -> ArmDiagram:
+    """The closed loop of thesis Figure 1, every subsystem and port named, built from ``loop``.
 
-    ``qd`` is the desired posture (n,), or with ``desired_times`` (K,) s a reaching task: the
-    postures (K, n) active from each time on, fed by a :class:`DesiredStateSchedule`.
+    The desired posture is a constant, or with ``loop.desired_times`` a reaching task fed by a
+    :class:`DesiredStateSchedule`. ``loop.model`` is the controller's own arm (the plant when
+    None, so model mismatch can be studied). Disturbances of kind ``measured`` are fed to the
+    controller's ``measured_disturbance`` port, ``known`` ones are handed to it as a schedule to
+    preview, ``unknown`` ones only push the plant. With ``loop.fatigue`` the muscles tire (a
+    :class:`MuscleFatigue` driven by the controller's torque) and the plant applies at most what
+    they can still give; ``fatigue.aware`` feeds their capacity to the controller too. With
+    ``loop.strength`` (systems.strength) the plant applies at most the muscles' fresh strength
+    at each angle and speed, tiring or not, and the controller bounds every predicted torque by
+    it.
 
-    ``arm`` is the simulated arm's parameters (the plant), ``model`` the controller's own arm
-    (``arm`` by default, so model mismatch can be studied). ``disturbances`` of kind
-    ``measured`` are fed to the controller's ``measured_disturbance`` port, ``known`` ones are
-    handed to it as a schedule to preview, ``unknown`` ones only push the plant.
-
-    ``joint_stops`` are the plant's joint stops (None: none), ``model_joint_stops`` the
-    controller's model of them (by default the plant's when ``model`` is not given, else none).
-    With ``fatigue`` the muscles tire (a :class:`MuscleFatigue` driven by the controller's
-    torque) and the plant applies at most what they can still give; ``fatigue.aware`` feeds
-    their capacity to the controller too. ``strength`` (systems.strength) is the muscles'
-    fresh strength at each angle and speed (None: the torque box); with it the plant applies at
-    most that, tiring or not, and the controller bounds every predicted torque by it.
-
-    ``parts`` (a :class:`limb_mpc.diagrams.reuse.BuiltParts`) hands out the kernels and the
-    controller's problem built by an earlier diagram of the same arguments, instead of building
-    them again (:func:`simulate` with ``parts`` runs a whole diagram again where it can).
+    ``solver`` replaces the controller's solver (any object with ``Solve(prog, initial_guess,
+    options)``, to inject faults in tests). ``parts`` (a
+    :class:`limb_mpc.diagrams.reuse.BuiltParts`) hands out the kernels and the controller's
+    problem built by an earlier diagram of the same loop, instead of building them again
+    (:func:`simulate` with ``parts`` runs a whole diagram again where it can).
     """
+    arm, model, settings = loop.arm, loop.controller_model, loop.controller
     n = arm.num_joints
-    if model_joint_stops is None and model is None:
-        model_joint_stops = joint_stops
-    vd = np.zeros(n) if vd is None else vd
-    settings = settings or MpcSettings()
+    start = np.concatenate([loop.initial_q, loop.initial_v])
     builder = DiagramBuilder()
-    source = DisturbanceSource(disturbances, arm)  # validates them first
+    source = DisturbanceSource(loop.disturbances, arm)  # validates them first
     if parts is None:
-        compiled, problem = compile_kernels(arm, source, settings, model), None
+        compiled, problem = compile_kernels(arm, source, settings, loop.model), None
     else:
-        compiled = parts.kernels(arm, source, settings, model)
+        compiled = parts.kernels(arm, source, settings, loop.model)
         problem = None if solver is not None else parts.problem(
-            model or arm, settings, source.measured_disturbances, source.known_disturbances,
-            compiled.residual, model_joint_stops, strength)
+            model, settings, source.measured_disturbances, source.known_disturbances,
+            compiled.residual, loop.model_joint_stops, loop.strength)
+    fatigue, strength = loop.fatigue, loop.strength
     plant = builder.AddNamedSystem("arm", RecursiveLagrangianArm(
-        arm, np.concatenate([q0, v0]), kernels=compiled, joint_stops=joint_stops,
+        arm, start, kernels=compiled, joint_stops=loop.joint_stops,
         strength_limited=fatigue is not None or strength is not None, strength=strength,
         pushes=source.applied_forces))
     builder.AddNamedSystem("disturbances", source)
     controller = builder.AddNamedSystem("controller", ModelPredictiveController(
-        model or arm, settings, measured=source.measured_disturbances,
+        model, settings, measured=source.measured_disturbances,
         known=source.known_disturbances, solver=solver, residual_evaluator=compiled.residual,
-        joint_stops=model_joint_stops, fatigue_aware=fatigue is not None and fatigue.aware,
-        strength=strength, problem=problem))
-    if desired_times is None:
-        desired = builder.AddNamedSystem(
-            "desired_state", ConstantVectorSource(np.concatenate([qd, vd]).astype(float)))
+        joint_stops=loop.model_joint_stops,
+        fatigue_aware=fatigue is not None and fatigue.aware, strength=strength,
+        problem=problem))
+    if loop.desired_times is None:
+        desired = builder.AddNamedSystem("desired_state", ConstantVectorSource(
+            np.concatenate([loop.desired_q, loop.desired_v]).astype(float)))
     else:
-        desired = builder.AddNamedSystem(
-            "desired_state", DesiredStateSchedule(desired_times, qd, vd))
+        desired = builder.AddNamedSystem("desired_state", DesiredStateSchedule(
+            loop.desired_times, loop.desired_q, loop.desired_v))
     # The arm reads the pushes from the source directly (pushes= above), not through its
     # applied_force port: they are functions of time alone, needed at every integrator stage.
     sensed = plant.state_port
     if controller.settings.sensing is not None:
         # What the controller and its observer see: the state, delayed and noisy.
         sensor = builder.AddNamedSystem("sensing", SensedState(
-            controller.settings.sensing, n, controller.dt, np.concatenate([q0, v0])))
+            controller.settings.sensing, n, controller.dt, start))
         builder.Connect(plant.state_port, sensor.state_port)
         sensed = sensor.sensed_state_port
     builder.Connect(sensed, controller.estimated_state_port)
@@ -173,11 +158,12 @@ def build_diagram(arm: ArmParameters, q0, v0, qd, vd=None,
     if controller.estimated_disturbance_port is not None:
         # The observer sees what the controller sees and the torque actually applied.
         observer = builder.AddNamedSystem("observer", DisturbanceObserver(
-            model or arm, controller.settings.observer.gain, np.concatenate([q0, v0]),
-            momentum=compiled.momentum, joint_stops=model_joint_stops))
+            model, controller.settings.observer.gain, start, momentum=compiled.momentum,
+            joint_stops=loop.model_joint_stops))
         builder.Connect(sensed, observer.estimated_state_port)
         builder.Connect(controller.actuation_port, observer.actuation_port)
         builder.Connect(observer.estimate_port, controller.estimated_disturbance_port)
+    log_period = loop.log_period
     loggers = {
         "state": LogVectorOutput(plant.state_port, builder, log_period),
         "tau": LogVectorOutput(controller.actuation_port, builder, log_period),
@@ -197,8 +183,8 @@ def build_diagram(arm: ArmParameters, q0, v0, qd, vd=None,
     return ArmDiagram(builder.Build(), plant, source, controller, loggers)
 
 
-def compile_kernels(arm: ArmParameters, source: DisturbanceSource, settings: MpcSettings,
-                    model: ArmParameters | None = None) -> kernels.DiagramKernels:
+def compile_kernels(arm, source: DisturbanceSource, settings: MpcSettings,
+                    model=None) -> kernels.DiagramKernels:
     """Every compiled kernel of one diagram, in one call before any system is built: the plant's
     forward dynamics and the Jacobians of the links its pushes act on, the controller's residual
     for the forces its model holds (the measured ones, then the known ones, the controller's
@@ -223,19 +209,6 @@ def _right_limit_at_updates(times, torque, update_times) -> np.ndarray:
     return torque
 
 
-def unreachable_targets(arm: ArmParameters, qd, name: str = "qd") -> list[str]:
-    """One message per desired angle of ``qd`` (n,) outside its joint's limits, naming it
-    ``name[i]``: the controller's angle constraints keep the joint from reaching it. The runner
-    reports these as a scenario's warnings (by key path) before it runs, and :func:`simulate`
-    as :class:`UnreachableTargetWarning`."""
-    return [f"{name}[{i}]: outside joint {i + 1}'s limits [{lower}, {upper}] rad, so the "
-            f"controller's angle constraints keep the joint from reaching it (kept as given), "
-            f"got {float(value)}"
-            for i, (value, lower, upper) in enumerate(zip(np.asarray(qd, float), arm.q_lower,
-                                                          arm.q_upper))
-            if not lower <= value <= upper]
-
-
 def state_divergence(state: list[float], n: int, max_speed: float) -> str:
     """Why the arm's state ``[q, v]`` (2n floats) ends a run: ``"non-finite state"``, or
     ``"joint speed above {max_speed} rad/s"``; "" if neither. :func:`simulate` asks after every
@@ -251,66 +224,58 @@ def state_divergence(state: list[float], n: int, max_speed: float) -> str:
     return ""  # finite entries whose sum overflows
 
 
-def simulate(arm: ArmParameters, q0, v0, qd, duration: float, vd=None,
-             disturbances: Sequence[Disturbance] = (), settings: MpcSettings | None = None,
-             model: ArmParameters | None = None,
-             simulator_config: SimulatorConfig | None = None, log_period: float = 0.01,
-             max_speed: float = 100.0, solver=None, desired_times=None,
-             joint_stops: JointStops | None = None,
-             model_joint_stops: JointStops | None = None,
-             fatigue: FatigueParameters | None = None,
-             strength: Strength | None = None, progress=None,
-             budget=None, parts=None) -> SimulationResult:
-    """Run the closed loop for ``duration`` seconds and return the logged arrays.
+def simulate(loop, *arguments, progress=None, budget: RunBudget | None = None, parts=None,
+             solver=None, **keywords) -> SimulationResult:
+    """Run the closed loop ``loop`` (a :class:`ClosedLoop`) for ``loop.duration`` seconds and
+    return the logged arrays. Scripts may give the loop's arguments instead, the keyword form
+    ``simulate(arm, q0, v0, qd, duration, vd=None, disturbances=(), settings=None, ...)`` of
+    :meth:`ClosedLoop.of`.
 
-    The plant is integrated by the Drake Simulator with error control (``simulator_config``,
+    The plant is integrated by the Drake Simulator with error control (``loop.simulator``,
     Runge-Kutta 3 at accuracy 1e-6 by default; the thesis used SUNDIALS IDA). A plant whose
-    state turns non-finite or whose joint speed exceeds ``max_speed`` rad/s is stopped there,
-    its arrays kept up to that time and the result marked with ``diverged_at``. So is a run
-    that spends more integrator steps or wall time than ``budget`` (a
-    :class:`limb_mpc.scenarios.work.RunBudget`; by default :func:`~limb_mpc.scenarios.work.run_budget`
-    of the run): an integration that crawls (a stiff loop, an accuracy near round-off) ends with
-    the reason instead of running for hours.
+    state turns non-finite or whose joint speed exceeds ``loop.max_speed`` rad/s is stopped
+    there, its arrays kept up to that time and the result marked with ``diverged_at``. So is a
+    run that spends more integrator steps or wall time than ``budget`` (a
+    :class:`limb_mpc.scenarios.work.RunBudget`; by default
+    :func:`~limb_mpc.scenarios.work.run_budget` of the run): an integration that crawls (a
+    stiff loop, an accuracy near round-off) ends with the reason instead of running for hours.
 
-    A desired angle ``qd`` outside the joint limits is kept as given and warned of
-    (:class:`UnreachableTargetWarning`, naming the joint, the value and the limits). With
-    ``desired_times`` (K,) s, ``qd`` (K, n) are the postures of a reaching task, each active
-    from its time on (see :func:`build_diagram`, which also says what ``joint_stops``,
-    ``model_joint_stops``, ``fatigue``, ``strength`` and ``parts`` are).
+    A desired angle outside the joint limits is kept as given and warned of
+    (:class:`UnreachableTargetWarning`, naming the joint, the value and the limits).
+    ``solver`` and ``parts`` are :func:`build_diagram`'s.
 
     ``progress(simulated_s, wall_s)``, if given, is called from the Simulator's monitor every
     :data:`PROGRESS_PERIOD_S` of wall time, and once at the end; it only watches, so the
     arrays are the same with or without it.
     """
+    if not isinstance(loop, ClosedLoop):
+        loop = ClosedLoop.of(loop, *arguments, **keywords)
+    elif arguments or keywords:
+        raise TypeError(f"simulate(loop): a ClosedLoop carries every argument, got "
+                        f"{len(arguments)} more positional and {sorted(keywords)} besides it")
+    duration = loop.duration
     if not duration > 0:
         raise ValueError(f"duration: must be > 0 s, got {duration}")
-    for posture in np.atleast_2d(np.asarray(qd, float)):
-        for message in unreachable_targets(arm, posture):
-            warnings.warn(message, UnreachableTargetWarning, stacklevel=2)
-    dt = (settings or MpcSettings()).dt
-    if not 0 < log_period <= dt:
-        raise ValueError(f"log_period: must be in (0, controller dt = {dt}] s, got {log_period}")
-    arguments = dict(arm=arm, q0=np.asarray(q0, float), v0=np.asarray(v0, float),
-                     qd=np.asarray(qd, float), vd=vd, disturbances=disturbances,
-                     settings=settings, model=model, log_period=log_period, solver=solver,
-                     desired_times=desired_times, joint_stops=joint_stops,
-                     model_joint_stops=model_joint_stops, fatigue=fatigue, strength=strength)
+    warn_unreachable(loop)
+    dt = loop.controller.dt
+    if not 0 < loop.log_period <= dt:
+        raise ValueError(f"log_period: must be in (0, controller dt = {dt}] s, got "
+                         f"{loop.log_period}")
     if parts is None or solver is not None:
-        handles = build_diagram(**arguments)
+        handles = build_diagram(loop, solver=solver)
     else:
-        handles = parts.diagram(arguments)
+        handles = parts.diagram(loop)
     simulator = Simulator(handles.diagram)
     if parts is not None:
         # A diagram built for an earlier run starts from that run's state: this run's.
         arm_state = handles.arm.GetMyMutableContextFromRoot(simulator.get_mutable_context())
-        handles.arm.set_state(arm_state, arguments["q0"], arguments["v0"])
-    config = simulator_config or default_simulator_config()
+        handles.arm.set_state(arm_state, loop.initial_q, loop.initial_v)
+    config = loop.simulator
     ApplySimulatorConfig(config, simulator)
     if budget is None:
-        from limb_mpc.scenarios.work import run_budget  # scenarios.schema imports this module
-
         budget = run_budget(duration, config.max_step_size, dt, config.target_realtime_rate)
-    n = arm.num_joints
+    max_speed = loop.max_speed
+    n = loop.arm.num_joints
     divergence = {}
     calls = [0]  # the monitor runs once at initialisation and once after every step
     start = time.perf_counter()

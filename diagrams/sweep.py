@@ -41,6 +41,7 @@ from limb_mpc.diagrams.pool import check_jobs
 from limb_mpc.diagrams.progress import ProgressBoard, time_left
 from limb_mpc.diagrams.run_folder import json_safe, write_run
 from limb_mpc.diagrams.sweep_engines import check_scheduler, open_engine
+from limb_mpc.scenarios.closed_loop import closed_loop
 from limb_mpc.scenarios.errors import ScenarioError
 from limb_mpc.scenarios.sweep_spec import SweepPoint, SweepSpec, read_sweep, sweep_points
 from limb_mpc.scenarios.yaml_io import dump_yaml, flow_yaml
@@ -336,13 +337,14 @@ def _jobs(todo: list, keep_runs: bool):
         point, names = pairs[0][0], [variant for _, variant in pairs]
         error = ""
         try:
-            resolved = point.resolved(names)
+            resolved = [(name, scenario, closed_loop(scenario))
+                        for name, scenario in point.resolved(names)]
         except ScenarioError as failure:
-            resolved = [(name, None) for name in names]
+            resolved = [(name, None, None) for name in names]
             error = " ".join(f"{type(failure).__name__}: {failure}".split())
-        for variant, scenario in resolved:
+        for variant, scenario, loop in resolved:
             yield {"point": point.point_id, "index": point.index, "variant": variant,
-                   "scenario": scenario, "error": error, "keep": keep_runs}
+                   "scenario": scenario, "loop": loop, "error": error, "keep": keep_runs}
 
 
 def _run_locked(prepared: PreparedSweep, engine, keep_runs: bool, progress) -> SweepSummary:

@@ -65,14 +65,14 @@ def run_job(job: dict) -> dict:
     with that error, and nothing runs. The kernels and the controller's problem are those
     :data:`PARTS` built for an earlier job of the same arguments, if any."""
     from limb_mpc.diagrams.metrics import variant_metrics
-    from limb_mpc.diagrams.runner import simulate_scenario
+    from limb_mpc.diagrams.runner import simulate_loop
 
     record = {"point": job["point"], "variant": job["variant"], "status": "ok", "error": "",
               "metrics": {}}
     if job.get("error"):
         return dict(record, status="failed", error=job["error"])
     try:
-        run = simulate_scenario(job["scenario"], job["variant"], parts=PARTS)
+        run = simulate_loop(job["loop"], job["variant"], parts=PARTS)
         metrics = dict(variant_metrics(run.arrays, run.wall_time_s))
         metrics["diverged_at"] = run.diverged_at
         if run.diverged_at is not None:

@@ -14,7 +14,10 @@ costs no Drake import::
 ``load_scenario``   read and resolve a scenario's variants (:mod:`limb_mpc.scenarios.loading`)
 ``run_scenario``    validate, simulate every variant and write a run folder; ``run`` is the
                     same function (:mod:`limb_mpc.diagrams.runner`)
-``simulate``        one closed loop from Python objects (:mod:`limb_mpc.diagrams.simulation`)
+``simulate``        one closed loop from a ``ClosedLoop`` or Python objects
+                    (:mod:`limb_mpc.diagrams.simulation`)
+``ClosedLoop``      everything a closed loop is built from; ``closed_loop(scenario)`` resolves
+                    one from a scenario (:mod:`limb_mpc.scenarios.closed_loop`)
 ``ArmParameters``   an arm's DH table, inertias and limits (:mod:`limb_mpc.systems.arm_parameters`)
 ``Disturbance``     a push on the arm (:mod:`limb_mpc.systems.disturbances`)
 ``MpcSettings``     the controller's settings (:mod:`limb_mpc.systems.mpc_settings`)
@@ -37,6 +40,8 @@ _EXPORTS = {
     "run_scenario": ("limb_mpc.diagrams.runner", "run_scenario"),
     "run": ("limb_mpc.diagrams.runner", "run_scenario"),
     "simulate": ("limb_mpc.diagrams.simulation", "simulate"),
+    "ClosedLoop": ("limb_mpc.scenarios.closed_loop", "ClosedLoop"),
+    "closed_loop": ("limb_mpc.scenarios.closed_loop", "closed_loop"),
     "ArmParameters": ("limb_mpc.systems.arm_parameters", "ArmParameters"),
     "Disturbance": ("limb_mpc.systems.disturbances", "Disturbance"),
     "MpcSettings": ("limb_mpc.systems.mpc_settings", "MpcSettings"),

@@ -13,7 +13,7 @@ from typing import Sequence
 import numpy as np
 from pydrake.systems.analysis import GetIntegrationSchemes
 
-from limb_mpc.diagrams.simulation import unreachable_targets
+from limb_mpc.scenarios.closed_loop import unreachable_targets
 from limb_mpc.scenarios.errors import ScenarioError, fail
 from limb_mpc.scenarios.schema import Scenario
 
@@ -111,7 +111,7 @@ def validate_scenario(s: Scenario, where: str = "<scenario>") -> list[str]:
             fail(where, "controller_arm.a", f"must have the plant's {n} joints",
                  s.controller_arm.a)
         try:
-            model = s.controller_arm.to_parameters(plant)
+            model = s.model()
         except ValueError as error:
             raise ScenarioError(f"{where}: controller_arm.{_arm_problem(error)}") from None
         if model.num_joints != n:

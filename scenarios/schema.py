@@ -27,10 +27,10 @@ Hand targets
 is loaded (docs/posture.md).
 """
 
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-from limb_mpc.diagrams.simulation import default_simulator_config
 from limb_mpc.systems.arm_parameters import ArmParameters
 from limb_mpc.systems.disturbances import Disturbance
 from limb_mpc.systems.fatigue import FatigueConfig, FatigueParameters
@@ -48,6 +48,7 @@ __all__ = [
     "AnthropometryConfig",
     "ArmConfig",
     "BASE_VARIANT",
+    "default_simulator_config",
     "DesiredConfig",
     "FIELD_DOCS",
     "doc",
@@ -59,6 +60,11 @@ __all__ = [
     "THESIS_INITIAL_Q",
     "Variant",
 ]
+
+def default_simulator_config() -> SimulatorConfig:
+    """Runge-Kutta 3 with error control at accuracy 1e-6, steps of at most 0.01 s (a new object)."""
+    return SimulatorConfig(integration_scheme="runge_kutta3", accuracy=1e-6, max_step_size=0.01)
+
 
 def doc(unit: str, allowed: str, meaning: str) -> dict:
     """A field's metadata: its unit, allowed values and meaning, which the scenario reference
@@ -332,8 +338,8 @@ class Scenario:
         self.__dict__.update(state, simulator=SimulatorConfig(**state["simulator"]))
 
     def plant(self) -> ArmParameters:
-        """The simulated arm."""
-        return self.arm.to_parameters()
+        """The simulated arm (resolved once per process for each distinct ``arm``)."""
+        return _resolved_arm(self.arm)
 
     def desired_schedule(self) -> tuple[list[float], list[list[float]]]:
         """(times s, postures rad): the desired postures and the times they become active; one
@@ -348,7 +354,8 @@ class Scenario:
     def model(self) -> ArmParameters:
         """The controller's arm: ``controller_arm`` over the plant, or the plant itself."""
         plant = self.plant()
-        return plant if self.controller_arm is None else self.controller_arm.to_parameters(plant)
+        return plant if self.controller_arm is None else _resolved_arm(self.controller_arm,
+                                                                         self.arm)
 
     def plant_joint_stops(self) -> JointStops | None:
         """The simulated arm's joint stops (``arm.joint_stops``), None when off."""
@@ -372,6 +379,34 @@ class Scenario:
             return self.plant_joint_stops()
         config = self.controller_arm.joint_stops
         return None if config is None else config.resolve(self.model())
+
+
+# Resolved arms by the text of the configuration they come from (and of the plant's, for a
+# controller's arm, which starts from it): a run's variants and a sweep's points mostly share
+# their arms, and each distinct one is resolved (presets, body size, validation) once. The
+# text of a dataclass holds every field, floats by their exact repr.
+_RESOLVED_ARMS: OrderedDict = OrderedDict()
+_RESOLVED_KEPT = 32
+
+
+def _arm_key(config: ArmConfig) -> str:
+    """The text of what an arm is resolved from (not its stops, strength or fatigue)."""
+    return repr([config.preset, config.anthropometry,
+                 *(getattr(config, name) for name in ARM_FIELDS)])
+
+
+def _resolved_arm(config: ArmConfig, plant: ArmConfig | None = None) -> ArmParameters:
+    """``config.to_parameters()``, over the plant ``plant`` resolves to when given."""
+    key = (_arm_key(config), None if plant is None else _arm_key(plant))
+    arm = _RESOLVED_ARMS.get(key)
+    if arm is None:
+        arm = config.to_parameters(None if plant is None else _resolved_arm(plant))
+        _RESOLVED_ARMS[key] = arm
+        while len(_RESOLVED_ARMS) > _RESOLVED_KEPT:
+            _RESOLVED_ARMS.popitem(last=False)
+    else:
+        _RESOLVED_ARMS.move_to_end(key)
+    return arm
 
 
 # Per-joint state lists: their default is the thesis limb's; for an arm of another number of

@@ -19,12 +19,11 @@ import numpy as np
 
 from limb_mpc.scenarios.errors import ScenarioError, fail
 from limb_mpc.scenarios.schema import DesiredConfig, Scenario
-from limb_mpc.systems import dynamics
 from limb_mpc.systems.arm_parameters import ArmParameters
 from limb_mpc.systems.posture import (SOLVERS, PostureWeights, TargetOutOfReachError,
-                                      TargetOutOfReachWarning, hand_position, predict_posture)
+                                      TargetOutOfReachWarning, predict_posture)
 
-__all__ = ["resolve_desired", "desired_arrays", "MAX_STARTS"]
+__all__ = ["resolve_desired", "MAX_STARTS"]
 
 MAX_STARTS = 100
 _CACHE: dict = {}
@@ -171,29 +170,3 @@ def resolve_desired(s: Scenario, data: Mapping, where: str) -> list[str]:
     else:
         fail(where, "desired", "must give target or reaches", data.get("desired"))
     return notes
-
-
-def desired_arrays(s: Scenario, q: np.ndarray) -> dict:
-    """The run-folder arrays of the desired state (limb_mpc.diagrams.run_folder):
-    ``desired_times`` (K,) s, when each desired posture becomes active; ``desired_postures``
-    (K, n) rad; ``desired_targets`` (K, 3) m, each one's hand target (a 2-D target with the
-    plane's z; for a posture, its hand position); ``hand`` (N, 3) m, the hand point's world
-    position at each logged posture ``q`` (N, n)."""
-    arm = s.plant()
-    point = s.desired.hand_point if s.desired is not None else [0.0, 0.0, 0.0]
-    times, postures = s.desired_schedule()
-    targets = []
-    given = ([s.desired.target] if s.desired is not None and s.desired.target is not None
-             else [r.target for r in s.desired.reaches] if s.desired is not None
-             else [None])
-    for posture, target in zip(postures, given):
-        hand = hand_position(arm, np.asarray(posture, float), point)
-        if target is not None:
-            hand[:len(target)] = target
-        targets.append(hand)
-    q = np.atleast_2d(np.asarray(q, float))
-    hands = np.array([dynamics.point_position(arm, row, arm.num_joints, point) for row in q])
-    return {"desired_times": np.asarray(times, float),
-            "desired_postures": np.asarray(postures, float).reshape(len(times), arm.num_joints),
-            "desired_targets": np.asarray(targets, float).reshape(len(times), 3),
-            "hand": hands.reshape(len(q), 3)}

@@ -8,6 +8,7 @@ from pydrake.systems.analysis import SimulatorConfig
 
 from limb_mpc.diagrams.simulation import (UnreachableTargetWarning, build_diagram, simulate,
                                           state_divergence)
+from limb_mpc.scenarios.closed_loop import ClosedLoop
 from limb_mpc.systems.disturbances import Disturbance
 from limb_mpc.systems.mpc import MpcSettings
 from limb_mpc.systems.mpc_status import SolverStatus
@@ -27,8 +28,8 @@ def run_case1(limb, q0):
 
 
 def test_diagram_names_its_subsystems_and_ports(limb, q0):
-    handles = build_diagram(limb, q0, np.zeros(3), QD,
-                            disturbances=[Disturbance(**CASE1, kind="measured")])
+    handles = build_diagram(ClosedLoop.of(limb, q0, np.zeros(3), QD,
+                                          disturbances=[Disturbance(**CASE1, kind="measured")]))
     names = {system.get_name() for system in handles.diagram.GetSystems()}
     assert {"arm", "disturbances", "controller", "desired_state", "state_logger", "tau_logger",
             "force_logger", "solver_status_logger"} <= names

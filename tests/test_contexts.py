@@ -5,6 +5,7 @@ import pytest
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
 from limb_mpc.diagrams.simulation import build_diagram, default_simulator_config
+from limb_mpc.scenarios.closed_loop import ClosedLoop
 from limb_mpc.systems.disturbances import Disturbance
 from limb_mpc.systems.mpc_settings import MpcSettings
 from limb_mpc.systems.mpc_status import SolverStatus
@@ -41,14 +42,15 @@ def test_two_contexts_of_one_diagram_advanced_alternately_match_two_diagrams(lim
     starts = [np.array(q0, float), np.array(q0, float) + np.array([-0.3, 0.2, -0.1])]
     zeros = np.zeros(3)
     settings = MpcSettings(solver=solver)
-    shared = build_diagram(limb, starts[0], zeros, zeros, disturbances=[Disturbance(**PUSH)],
-                           settings=settings)
+    shared = build_diagram(ClosedLoop.of(limb, starts[0], zeros, zeros,
+                                         disturbances=[Disturbance(**PUSH)], settings=settings))
     contexts = [shared.diagram.CreateDefaultContext() for _ in starts]
     arm_context = shared.arm.GetMyMutableContextFromRoot(contexts[1])
     arm_context.SetContinuousState(np.concatenate([starts[1], zeros]))
     together = [_simulator(shared, context) for context in contexts]
-    alone_handles = [build_diagram(limb, start, zeros, zeros, disturbances=[Disturbance(**PUSH)],
-                                   settings=settings) for start in starts]
+    alone_handles = [build_diagram(ClosedLoop.of(limb, start, zeros, zeros,
+                                                 disturbances=[Disturbance(**PUSH)],
+                                                 settings=settings)) for start in starts]
     alone = [_simulator(handles) for handles in alone_handles]
     for stop in STOPS:
         for simulator in together:

@@ -356,14 +356,16 @@ def test_a_compiler_with_flags_is_honoured_and_keyed_apart(cache, monkeypatch):
 
 def test_limb_mpc_kernel_numpy_overrides_a_scenarios_compiled_residual(cache, monkeypatch):
     from limb_mpc.diagrams.simulation import build_diagram
+    from limb_mpc.scenarios.closed_loop import ClosedLoop
     from limb_mpc.systems.disturbances import Disturbance
     from limb_mpc.systems.mpc import MpcSettings
 
     monkeypatch.setenv("LIMB_MPC_KERNEL", "numpy")
     push = Disturbance(kind="measured", magnitude=4.0, direction_deg=90.0, link=1,
                        distance=0.2, start=0.1, end=0.4)
-    handles = build_diagram(LIMB, np.zeros(3), np.zeros(3), np.zeros(3), disturbances=[push],
-                            settings=MpcSettings(residual_evaluator="compiled"))
+    handles = build_diagram(ClosedLoop.of(
+        LIMB, np.zeros(3), np.zeros(3), np.zeros(3), disturbances=[push],
+        settings=MpcSettings(residual_evaluator="compiled")))
     assert handles.controller.problem.residual_evaluator.backend == "numpy"
     assert not cache.exists() or not list(cache.glob("*.so"))
 

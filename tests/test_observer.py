@@ -9,6 +9,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource, LogVectorOutput
 
 from limb_mpc.diagrams.simulation import build_diagram, simulate
+from limb_mpc.scenarios.closed_loop import ClosedLoop
 from limb_mpc.systems import dynamics, kernels
 from limb_mpc.systems.arm_system import RecursiveLagrangianArm
 from limb_mpc.systems.disturbances import Disturbance
@@ -115,11 +116,11 @@ def test_with_the_observer_an_unknown_push_is_held_as_a_measured_one_is(limb, q0
 
 
 def test_the_observer_is_wired_only_when_asked_for(limb, q0):
-    plain = build_diagram(limb, q0, np.zeros(3), np.zeros(3))
+    plain = build_diagram(ClosedLoop.of(limb, q0, np.zeros(3), np.zeros(3)))
     assert plain.controller.estimated_disturbance_port is None
     assert "observer" not in {s.get_name() for s in plain.diagram.GetSystems()}
-    observed = build_diagram(limb, q0, np.zeros(3), np.zeros(3),
-                             settings=MpcSettings(observer=ObserverSettings()))
+    observed = build_diagram(ClosedLoop.of(limb, q0, np.zeros(3), np.zeros(3),
+                                           settings=MpcSettings(observer=ObserverSettings())))
     assert "observer" in {s.get_name() for s in observed.diagram.GetSystems()}
     assert observed.controller.estimated_disturbance_port.size() == 3
 

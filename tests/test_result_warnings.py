@@ -64,15 +64,15 @@ def test_a_reach_that_no_controller_update_sees_is_warned_of():
 
 
 def test_solver_chatter_on_file_descriptor_1_goes_to_stderr(tmp_path, capfd, monkeypatch):
-    real = runner.simulate_scenario
+    real = runner.simulate_loop
 
-    def chatty(scenario, name="", **options):
+    def chatty(loop, name="", **options):
         os.write(1, b"XXX Singular basis after 5 factorization attempts\n")
         # A process started meanwhile (a pool's worker) inherits the descriptor.
         subprocess.run([sys.executable, "-c", "print('XXX from a worker')"], check=True)
-        return real(scenario, name, **options)
+        return real(loop, name, **options)
 
-    monkeypatch.setattr(runner, "simulate_scenario", chatty)
+    monkeypatch.setattr(runner, "simulate_loop", chatty)
     assert main(["run", "case1", *QUICK, "--out", str(tmp_path / "out")]) == 0
     captured = capfd.readouterr()
     assert "XXX" not in captured.out

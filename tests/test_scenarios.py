@@ -571,8 +571,8 @@ def test_a_set_of_the_arm_name_is_refused_with_the_preset_hint():
                               "mean preset: spatial_arm_7dof?")
 
 
-def test_the_default_simulator_config_lives_in_the_simulation_module():
-    from limb_mpc.diagrams.simulation import default_simulator_config
+def test_the_default_simulator_config_lives_in_the_scenario_schema():
+    from limb_mpc.scenarios.schema import default_simulator_config
 
     config = Scenario().simulator
     assert config is not Scenario().simulator  # one object per scenario, never shared

@@ -170,10 +170,10 @@ def test_damaged_records_are_run_again_and_said_so(tmp_path, capsys):
 
 def test_runs_that_all_fail_alike_stop_the_sweep_and_are_not_recorded(tmp_path, capsys,
                                                                      monkeypatch):
-    def broken(scenario, name="", **options):
+    def broken(loop, name="", **options):
         raise OSError("libkernel.so: cannot open shared object file")
 
-    monkeypatch.setattr(runner, "simulate_scenario", broken)
+    monkeypatch.setattr(runner, "simulate_loop", broken)
     spec, out = _spec(tmp_path), tmp_path / "out"
     with pytest.raises(SweepEnvironmentError, match="every one of the first 4 runs failed the "
                                                     "same way.*OSError: libkernel.so"):
@@ -187,10 +187,10 @@ def test_runs_that_all_fail_alike_stop_the_sweep_and_are_not_recorded(tmp_path, 
 
 
 def test_runs_that_fail_differently_are_recorded(tmp_path, monkeypatch):
-    def broken(scenario, name="", **options):
-        raise RuntimeError(f"a solver crashed at {scenario.disturbances[0].magnitude} N")
+    def broken(loop, name="", **options):
+        raise RuntimeError(f"a solver crashed at {loop.disturbances[0].magnitude} N")
 
-    monkeypatch.setattr(runner, "simulate_scenario", broken)
+    monkeypatch.setattr(runner, "simulate_loop", broken)
     summary = run_sweep(_spec(tmp_path), tmp_path / "out")
     assert (summary.ran, summary.failed) == (4, 4)
 

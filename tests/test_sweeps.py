@@ -107,14 +107,14 @@ def test_a_bad_sweep_file_is_one_line_naming_the_key(tmp_path, text, problem):
 def test_a_failing_point_is_recorded_and_the_others_go_on(tmp_path, monkeypatch):
     from limb_mpc.diagrams import runner
 
-    real = runner.simulate_scenario
+    real = runner.simulate_loop
 
-    def simulate(scenario, name="", **options):
-        if scenario.disturbances[0].magnitude == 8.0 and name == "known":
+    def simulate(loop, name="", **options):
+        if loop.disturbances[0].magnitude == 8.0 and name == "known":
             raise RuntimeError("a solver crashed")
-        return real(scenario, name, **options)
+        return real(loop, name, **options)
 
-    monkeypatch.setattr(runner, "simulate_scenario", simulate)
+    monkeypatch.setattr(runner, "simulate_loop", simulate)
     summary = run_sweep(_spec(tmp_path), tmp_path / "out")
     assert (summary.ran, summary.failed, summary.lost) == (4, 1, 0)
     rows = read_results(tmp_path / "out")
