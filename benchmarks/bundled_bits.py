@@ -27,7 +27,7 @@ import numpy as np
 # The solver-status column that holds each solve's wall time: a measurement, not a result.
 TIMING_COLUMNS = ("solve_time_s",)
 # results.csv columns that hold measured times.
-TIMING_FIELDS = ("wall_time_s", "solve_time_median_s", "solve_time_p95_s")
+TIMING_FIELDS = ("wall_time_s", "solve_time_ms_median", "solve_time_ms_p95", "real_time_factor")
 
 
 def run(out: Path, sweeps: bool, jobs: int) -> None:
