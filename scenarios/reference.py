@@ -1,15 +1,17 @@
 """The reference of every scenario key (docs/scenarios.md, ``limb-mpc schema``), generated from
 the schema's dataclasses: their types and defaults, and each field's unit, allowed values and
-meaning from its metadata (:func:`limb_mpc.scenarios.schema.doc`; for the controller's settings
-and Drake's SimulatorConfig, :data:`~limb_mpc.scenarios.schema.FIELD_DOCS`), so it cannot drift
-from what the loader reads."""
+meaning from its metadata (:func:`limb_mpc.systems.field_doc.doc`; for Drake's SimulatorConfig,
+:data:`~limb_mpc.scenarios.schema.SIMULATOR_DOCS`), so it cannot drift from what the loader
+reads."""
 
 import dataclasses
 import typing
 
-from limb_mpc.scenarios.schema import (ARM_PRESETS, ARM_SEGMENTS, DEFAULT_PRESET, FIELD_DOCS,
-                                       REQUIRED_KEYS, AnthropometryConfig, ArmConfig,
-                                       DesiredConfig, ReachStep, Scenario, Variant)
+from pydrake.systems.analysis import SimulatorConfig
+
+from limb_mpc.scenarios.schema import (ARM_PRESETS, ARM_SEGMENTS, DEFAULT_PRESET,
+                                       REQUIRED_KEYS, SIMULATOR_DOCS, AnthropometryConfig,
+                                       ArmConfig, DesiredConfig, ReachStep, Scenario, Variant)
 from limb_mpc.scenarios.type_check import optional_inner, schema_fields
 from limb_mpc.scenarios.yaml_io import flow_yaml
 from limb_mpc.systems.disturbances import Disturbance
@@ -42,8 +44,7 @@ SECTIONS = [
      QuickActionSettings, QuickActionSettings()),
     ("Sensing: `controller.sensing`", "controller.sensing.", SensingSettings,
      SensingSettings()),
-    ("The simulator: `simulator`", "simulator.", type(Scenario().simulator),
-     Scenario().simulator),
+    ("The simulator: `simulator`", "simulator.", SimulatorConfig, Scenario().simulator),
     ("Variants: `variants[i]`", "variants[i].", Variant, Variant()),
 ]
 
@@ -111,13 +112,11 @@ def _cell(text: str) -> str:
 
 
 def field_doc(schema, name: str) -> tuple[str, str, str] | None:
-    """(unit, allowed values, meaning) of a field: its metadata's ``doc``, or for a type the
-    scenario layer does not define, :data:`~limb_mpc.scenarios.schema.FIELD_DOCS`'s entry."""
-    if dataclasses.is_dataclass(schema):
-        found = {f.name: f.metadata.get("doc") for f in dataclasses.fields(schema)}.get(name)
-        if found is not None:
-            return found
-    return FIELD_DOCS.get(schema.__name__, {}).get(name)
+    """(unit, allowed values, meaning) of a field: its metadata's ``doc``, or for Drake's
+    SimulatorConfig, :data:`~limb_mpc.scenarios.schema.SIMULATOR_DOCS`'s entry."""
+    if not dataclasses.is_dataclass(schema):
+        return SIMULATOR_DOCS.get(name) if schema is SimulatorConfig else None
+    return {f.name: f.metadata.get("doc") for f in dataclasses.fields(schema)}.get(name)
 
 
 def _table(prefix: str, schema, defaults) -> list[str]:

@@ -33,6 +33,7 @@ from typing import NamedTuple
 from limb_mpc.diagrams.simulation import default_simulator_config
 from limb_mpc.systems.arm_parameters import ArmParameters
 from limb_mpc.systems.disturbances import Disturbance
+from limb_mpc.systems.field_doc import doc
 from limb_mpc.systems.fatigue import FatigueConfig, FatigueParameters
 from limb_mpc.systems.joint_stops import JointStops, JointStopsConfig
 from limb_mpc.systems.strength import Strength, StrengthConfig
@@ -49,7 +50,7 @@ __all__ = [
     "ArmConfig",
     "BASE_VARIANT",
     "DesiredConfig",
-    "FIELD_DOCS",
+    "SIMULATOR_DOCS",
     "doc",
     "ReachStep",
     "REQUIRED_KEYS",
@@ -59,12 +60,6 @@ __all__ = [
     "THESIS_INITIAL_Q",
     "Variant",
 ]
-
-def doc(unit: str, allowed: str, meaning: str) -> dict:
-    """A field's metadata: its unit, allowed values and meaning, which the scenario reference
-    (:mod:`~limb_mpc.scenarios.reference`, docs/scenarios.md) prints."""
-    return {"doc": (unit, allowed, meaning)}
-
 
 BASE_VARIANT = "base"
 # Thesis Table 5: the initial joint angles of every case (rad).
@@ -275,6 +270,21 @@ class Variant:
         "values written at key paths over the base, e.g. `disturbances[0].kind: known`"))
 
 
+# The unit, the allowed values and the meaning of the keys of Drake's SimulatorConfig
+# (``Scenario.simulator``): the one type of the schema whose fields are not ours to annotate, a
+# C++ struct bound to Python whose fields carry no dataclass metadata. Every other key documents
+# itself on its field (:func:`doc`).
+SIMULATOR_DOCS = {
+    "integration_scheme": ("", "one of Drake's `GetIntegrationSchemes()`", "the integrator"),
+    "max_step_size": ("s", "> 0, finite", "the integrator's largest step"),
+    "accuracy": ("", "> 0, finite", "the error-controlled integrator's target accuracy"),
+    "use_error_control": ("", "true, false", "adapt the step to `accuracy`"),
+    "start_time": ("s", "0", "every run starts at t = 0"),
+    "target_realtime_rate": ("", ">= 0, finite", "0: as fast as possible"),
+    "publish_every_time_step": ("", "true, false", "Drake's publish option"),
+}
+
+
 @dataclass
 class Scenario:
     """One simulation of the closed loop of thesis Figure 1. Defaults are the thesis's (Table 5:
@@ -396,72 +406,4 @@ REQUIRED_KEYS = {
     "Disturbance": (Required(("magnitude",)), Required(("link",)), Required(("start",)),
                     Required(("end",)), Required(("distance", "point")),
                     Required(("frequency_hz",), when=("profile", "sinusoidal"))),
-}
-
-# The unit, the allowed values and the meaning of the keys of the types the scenario layer does
-# not define: the controller's settings (systems/mpc.py) and Drake's SimulatorConfig. The
-# schema's own dataclasses, the disturbances and the sensing settings keep theirs in each
-# field's metadata (:func:`doc`).
-FIELD_DOCS = {
-    "MpcSettings": {
-        "dt": ("s", "> 0, finite", "the controller's update period and prediction step"),
-        "window_steps": ("", "integer 1..200", "prediction window k, in steps of `dt`"),
-        "w1": ("", "1 or one per joint, >= 0", "joint-angle error weight"),
-        "w2": ("", "1 or one per joint, >= 0", "joint-velocity error weight"),
-        "w3": ("", "1 or one per joint, >= 0 (w1, w2, w3 not all 0)", "torque weight"),
-        "torque_mode": ("", "`constant`, `per_step`",
-                        "one torque held over the window (thesis eq 3.5) or one per step"),
-        "solver": ("", "`snopt`, `ipopt`, `sqp`",
-                   "the nonlinear-program solver: SNOPT, IPOPT, or the project's SQP (exact "
-                   "Hessian, a dense QP a step; docs/formulation.md)"),
-        "initial_torque": ("N m", "1 or one per joint, finite", "the torque before the first "
-                                                               "solve, and its first guess"),
-        "known_force_sampling": ("", "`mean`, `point`",
-                                 "a `known` force previewed as its mean over each step or its "
-                                 "value at the step's start"),
-        "tolerance": ("", "> 0, finite", "the solver's optimality and feasibility tolerance "
-                                         "(`sqp`: its step, relative, and its residual, N m)"),
-        "max_iterations": ("", "integer >= 1", "the solver's iteration limit (`sqp`: SQP "
-                                               "iterations)"),
-        "residual_evaluator": ("", "`auto`, `compiled`, `numpy`",
-                               "how the dynamics residual is evaluated: `auto` compiles it from "
-                               "the recursion where a C compiler is found, else numpy (same "
-                               "numbers to round-off, slower); `LIMB_MPC_KERNEL` overrides it"),
-        "infeasible_limits": ("", "`relax`, `hold`",
-                              "when the predicted angles cannot all be kept within the joint "
-                              "limits: `relax` solves once more without them (attempt 4), "
-                              "`hold` holds the last torque"),
-        "observer": ("", "null, or observer settings, below",
-                     "a disturbance observer whose estimate of the unmodelled external joint "
-                     "torque enters the model over the window (offset-free control); null: "
-                     "none, the thesis's controller"),
-        "quick_action": ("", "null, or quick-action gains, below",
-                         "a PD term between updates, tau = tau_mpc + kp (q_plan(t) - q) + kd "
-                         "(v_plan(t) - v), clipped to the torque limits, following the "
-                         "controller's own plan; null: the torque is held (the thesis)"),
-        "sensing": ("", "null, or sensing settings, below",
-                    "noise and delay on the state the controller and its observer see; null: "
-                    "the true state at once"),
-    },
-    "QuickActionSettings": {
-        "kp": ("N m/rad", "1 or one per joint, finite, >= 0",
-               "the quick action's stiffness toward the controller's plan between updates"),
-        "kd": ("N m s/rad", "1 or one per joint, finite, >= 0",
-               "its damping toward the plan's joint velocities"),
-    },
-    "ObserverSettings": {
-        "gain": ("1/s", "> 0, finite",
-                 "the observer's bandwidth: a step of external torque is estimated as "
-                 "1 - exp(-gain t), 95% after 3 / gain s"),
-    },
-    "SimulatorConfig": {
-        "integration_scheme": ("", "one of Drake's `GetIntegrationSchemes()`",
-                               "the integrator"),
-        "max_step_size": ("s", "> 0, finite", "the integrator's largest step"),
-        "accuracy": ("", "> 0, finite", "the error-controlled integrator's target accuracy"),
-        "use_error_control": ("", "true, false", "adapt the step to `accuracy`"),
-        "start_time": ("s", "0", "every run starts at t = 0"),
-        "target_realtime_rate": ("", ">= 0, finite", "0: as fast as possible"),
-        "publish_every_time_step": ("", "true, false", "Drake's publish option"),
-    },
 }

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from limb_mpc.systems import kernels
+from limb_mpc.systems.field_doc import doc
 from limb_mpc.systems.sensing import SensingSettings, check_joint_gains
 
 __all__ = ["MpcSettings", "ObserverSettings", "QuickActionSettings"]
@@ -32,7 +33,9 @@ class ObserverSettings:
     window. ``gain`` (1/s) is the observer's bandwidth: the estimate follows a step of the
     external torque as 1 - exp(-gain t) (95% after 3/gain s)."""
 
-    gain: float = 20.0
+    gain: float = field(default=20.0, metadata=doc(
+        "1/s", "> 0, finite", "the observer's bandwidth: a step of external torque is estimated "
+        "as 1 - exp(-gain t), 95% after 3 / gain s"))
 
 
 @dataclass
@@ -45,40 +48,70 @@ class QuickActionSettings:
     One gain for every joint or one per joint. Stiff gains on the light hand make the plant
     stiff: the integrator then takes smaller steps."""
 
-    kp: list[float] = field(default_factory=lambda: [20.0])  # N m / rad
-    kd: list[float] = field(default_factory=lambda: [1.0])   # N m s / rad
+    kp: list[float] = field(default_factory=lambda: [20.0], metadata=doc(
+        "N m/rad", "1 or one per joint, finite, >= 0",
+        "the quick action's stiffness toward the controller's plan between updates"))
+    kd: list[float] = field(default_factory=lambda: [1.0], metadata=doc(
+        "N m s/rad", "1 or one per joint, finite, >= 0",
+        "its damping toward the plan's joint velocities"))
 
 
 @dataclass
 class MpcSettings:
     """Controller settings (thesis Table 5). Weights are one value for every joint or one per
-    joint; the defaults are the thesis's W1 = 3282.806, W2 = 10, W3 = 0.1."""
+    joint; the defaults are the thesis's W1 = 3282.806, W2 = 10, W3 = 0.1. Each field's
+    metadata ``doc`` is its unit, allowed values and meaning (systems.field_doc)."""
 
-    dt: float = 0.05
-    window_steps: int = 2
-    w1: list[float] = field(default_factory=lambda: [3282.806])
-    w2: list[float] = field(default_factory=lambda: [10.0])
-    w3: list[float] = field(default_factory=lambda: [0.1])
-    torque_mode: str = "constant"
-    solver: str = "snopt"
-    initial_torque: list[float] = field(default_factory=lambda: [1.0])
-    known_force_sampling: str = "mean"
-    tolerance: float = 1e-6
-    max_iterations: int = 500
-    # How the dynamics residual is evaluated (systems.kernels): "auto" compiles it where a C
-    # compiler is found and falls back to numpy; "compiled" or "numpy" force one.
-    residual_evaluator: str = "auto"
-    # When the predicted joint angles cannot all be kept within the limits (a joint moving too
-    # fast to stop inside the window): "relax" solves once more without the angle limits (torque
-    # limits stay; the update is recorded as attempt 4), "hold" holds the last torque.
-    infeasible_limits: str = "relax"
-    # None: no observer, the thesis's controller. Set: see ObserverSettings.
-    observer: ObserverSettings | None = None
-    # None: the torque is held between updates (the thesis). Set: see QuickActionSettings.
-    quick_action: QuickActionSettings | None = None
-    # None: the controller (and its observer) see the true state. Set: noise and delay, see
-    # systems.sensing.SensingSettings.
-    sensing: SensingSettings | None = None
+    dt: float = field(default=0.05, metadata=doc(
+        "s", "> 0, finite", "the controller's update period and prediction step"))
+    window_steps: int = field(default=2, metadata=doc(
+        "", f"integer 1..{MAX_WINDOW_STEPS}", "prediction window k, in steps of `dt`"))
+    w1: list[float] = field(default_factory=lambda: [3282.806], metadata=doc(
+        "", "1 or one per joint, >= 0", "joint-angle error weight"))
+    w2: list[float] = field(default_factory=lambda: [10.0], metadata=doc(
+        "", "1 or one per joint, >= 0", "joint-velocity error weight"))
+    w3: list[float] = field(default_factory=lambda: [0.1], metadata=doc(
+        "", "1 or one per joint, >= 0 (w1, w2, w3 not all 0)", "torque weight"))
+    torque_mode: str = field(default="constant", metadata=doc(
+        "", "`constant`, `per_step`",
+        "one torque held over the window (thesis eq 3.5) or one per step"))
+    solver: str = field(default="snopt", metadata=doc(
+        "", "`snopt`, `ipopt`, `sqp`",
+        "the nonlinear-program solver: SNOPT, IPOPT, or the project's SQP (exact Hessian, a "
+        "dense QP a step; docs/formulation.md)"))
+    initial_torque: list[float] = field(default_factory=lambda: [1.0], metadata=doc(
+        "N m", "1 or one per joint, finite", "the torque before the first solve, and its first "
+        "guess"))
+    known_force_sampling: str = field(default="mean", metadata=doc(
+        "", "`mean`, `point`",
+        "a `known` force previewed as its mean over each step or its value at the step's start"))
+    tolerance: float = field(default=1e-6, metadata=doc(
+        "", "> 0, finite", "the solver's optimality and feasibility tolerance (`sqp`: its step, "
+        "relative, and its residual, N m)"))
+    max_iterations: int = field(default=500, metadata=doc(
+        "", "integer >= 1", "the solver's iteration limit (`sqp`: SQP iterations)"))
+    residual_evaluator: str = field(default="auto", metadata=doc(
+        "", "`auto`, `compiled`, `numpy`",
+        "how the dynamics residual is evaluated: `auto` compiles it from the recursion where a C "
+        "compiler is found, else numpy (same numbers to round-off, slower); `LIMB_MPC_KERNEL` "
+        "overrides it"))
+    infeasible_limits: str = field(default="relax", metadata=doc(
+        "", "`relax`, `hold`",
+        "when the predicted angles cannot all be kept within the joint limits: `relax` solves "
+        "once more without them (attempt 4), `hold` holds the last torque"))
+    observer: ObserverSettings | None = field(default=None, metadata=doc(
+        "", "null, or observer settings, below",
+        "a disturbance observer whose estimate of the unmodelled external joint torque enters "
+        "the model over the window (offset-free control); null: none, the thesis's controller"))
+    quick_action: QuickActionSettings | None = field(default=None, metadata=doc(
+        "", "null, or quick-action gains, below",
+        "a PD term between updates, tau = tau_mpc + kp (q_plan(t) - q) + kd (v_plan(t) - v), "
+        "clipped to the torque limits, following the controller's own plan; null: the torque "
+        "is held (the thesis)"))
+    sensing: SensingSettings | None = field(default=None, metadata=doc(
+        "", "null, or sensing settings, below",
+        "noise and delay on the state the controller and its observer see; null: the true "
+        "state at once"))
 
     def __post_init__(self):
         for name in ("w1", "w2", "w3", "initial_torque"):

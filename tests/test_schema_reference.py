@@ -8,7 +8,7 @@ import pytest
 
 from limb_mpc.cli import main
 from limb_mpc.scenarios.reference import SECTIONS, documented_fields, field_doc, schema_reference
-from limb_mpc.scenarios.schema import ARM_PRESETS, ARM_SEGMENTS, FIELD_DOCS
+from limb_mpc.scenarios.schema import ARM_PRESETS, ARM_SEGMENTS, SIMULATOR_DOCS
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "scenarios.md"
 
@@ -50,7 +50,7 @@ def test_every_row_gives_type_and_default_and_the_described_ones_unit_range_and_
 
 def test_the_notes_describe_every_field_they_name_and_nothing_else_is_undescribed():
     fields = documented_fields()
-    for schema, notes in FIELD_DOCS.items():
+    for schema, notes in {"SimulatorConfig": SIMULATOR_DOCS}.items():
         assert schema in fields, schema
         assert set(notes) <= set(fields[schema]), schema  # no note for a field that is gone
     undescribed = [f"{schema.__name__}.{field}" for _, _, schema, _ in SECTIONS
