@@ -2,13 +2,16 @@
 
 Every message reads ``"<source>: <key.path>: <problem>, got <value>"``: the source is the
 scenario file, ``<file>: variant V`` for a variant's override, or ``--set key.path=value`` for a
-command-line override.
+command-line override. A check knows only the key path: it raises
+``"<key.path>: <problem>, got <value>"`` (:func:`fail`), and the code that knows the source (the
+loader, or a public entry point given ``where``) puts it in front once (:func:`labelled`).
 """
 
 import typing
+from contextlib import contextmanager
 from typing import Any
 
-__all__ = ["ScenarioError", "fail", "show"]
+__all__ = ["ScenarioError", "fail", "labelled", "show"]
 
 
 class ScenarioError(ValueError):
@@ -65,5 +68,18 @@ def show(value: Any) -> str:
     return text if len(text) <= _SHOWN else text[:_SHOWN - 3] + "..."
 
 
-def fail(where: str, path: str, problem: str, value: Any) -> typing.NoReturn:
-    raise ScenarioError(f"{where}: {path}: {problem}, got {show(value)}")
+def fail(path: str, problem: str, value: Any) -> typing.NoReturn:
+    """Raise the error of the value at the key path ``path``, without its source."""
+    raise ScenarioError(f"{path}: {problem}, got {show(value)}")
+
+
+@contextmanager
+def labelled(where: str | None):
+    """Put ``where`` (a source, or the key path the inner checks' paths are relative to) in
+    front of a :class:`ScenarioError` raised inside; None: leave it as raised."""
+    try:
+        yield
+    except ScenarioError as error:
+        if where is None:
+            raise
+        raise ScenarioError(f"{where}: {error}") from None

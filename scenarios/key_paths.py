@@ -10,7 +10,7 @@ import re
 import typing
 from typing import Any, Callable, Sequence
 
-from limb_mpc.scenarios.errors import ScenarioError, fail, show
+from limb_mpc.scenarios.errors import ScenarioError, fail, labelled, show
 from limb_mpc.scenarios.type_check import optional_inner, schema_fields, unknown_key_hint
 
 __all__ = ["parse_key_path", "format_key_path", "check_key_path", "apply_override"]
@@ -19,11 +19,13 @@ _KEY_PATH = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\[\d+\])*(\.[A-Za-z_][A-Za-z0-9
 _KEY_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*|\[\d+\]")
 
 
-def parse_key_path(path: str, where: str = "<data>") -> list:
-    """``"disturbances[0].kind"`` -> ``["disturbances", 0, "kind"]``."""
+def parse_key_path(path: str, where: str | None = None) -> list:
+    """``"disturbances[0].kind"`` -> ``["disturbances", 0, "kind"]``; an error names ``where``
+    first when given (:func:`~limb_mpc.scenarios.errors.labelled`), as do the functions below."""
     if not isinstance(path, str) or not _KEY_PATH.match(path):
-        raise ScenarioError(f"{where}: {path}: not a key path like controller.window_steps or "
-                            f"disturbances[0].kind, got {path!r}")
+        with labelled(where):
+            raise ScenarioError(f"{path}: not a key path like controller.window_steps or "
+                                f"disturbances[0].kind, got {path!r}")
     return [int(token[1:-1]) if token.startswith("[") else token
             for token in _KEY_TOKEN.findall(path)]
 
@@ -36,34 +38,33 @@ def format_key_path(tokens: Sequence) -> str:
     return text or "<root>"
 
 
-def check_key_path(path: str, value: Any = None, where: str = "--set", schema=None) -> None:
+def check_key_path(path: str, value: Any = None, schema=None) -> None:
     """Check that a key path names a field of the schema (:class:`Scenario` by default), so that a
     mistyped ``--set`` key is reported as the command line's, not the file's. ``variants`` is
     no field here: variants are chosen, not overridden."""
     from limb_mpc.scenarios.schema import Scenario
 
     node = Scenario if schema is None else schema
-    tokens = parse_key_path(path, where)
+    tokens = parse_key_path(path)
     if tokens[0] == "variants" and node is Scenario:
-        fail(where, path, "variants cannot be overridden (choose them with --variant)", value)
+        fail(path, "variants cannot be overridden (choose them with --variant)", value)
     for depth, token in enumerate(tokens):
         node = optional_inner(node) or node
         here = format_key_path(tokens[:depth + 1])
         if isinstance(token, int):
             if typing.get_origin(node) is not list:
-                fail(where, here, f"{format_key_path(tokens[:depth])} is not a list", value)
+                fail(here, f"{format_key_path(tokens[:depth])} is not a list", value)
             (node,) = typing.get_args(node)
             continue
         fields = schema_fields(node)
         if fields is None:
-            fail(where, here, f"{format_key_path(tokens[:depth])} has no keys", value)
+            fail(here, f"{format_key_path(tokens[:depth])} has no keys", value)
         if token not in fields:
-            fail(where, here, f"unknown key ({unknown_key_hint(node, token, value, fields)})",
-                 value)
+            fail(here, f"unknown key ({unknown_key_hint(node, token, value, fields)})", value)
         node = fields[token]
 
 
-def apply_override(data: dict, path: str, value: Any, where: str = "<data>",
+def apply_override(data: dict, path: str, value: Any, where: str | None = None,
                    defaults: Callable[[list], Any] | None = None) -> dict:
     """Write ``value`` (a deep copy) at the key path in the plain-data mapping ``data``, in place,
     and return ``data``.
@@ -75,23 +76,27 @@ def apply_override(data: dict, path: str, value: Any, where: str = "<data>",
     ``defaults(tokens)``, the resolved value at that key path, when given. Whether the key exists
     in the schema is checked later, when the merged mapping is loaded.
     """
-    tokens = parse_key_path(path, where)
+    with labelled(where):
+        return _write(data, parse_key_path(path), value, defaults)
+
+
+def _write(data: dict, tokens: list, value: Any, defaults) -> dict:
     node = data
     for depth, token in enumerate(tokens):
         last = depth == len(tokens) - 1
         parent_path = format_key_path(tokens[:depth])
         if isinstance(token, str):
             if not isinstance(node, dict):
-                raise ScenarioError(f"{where}: {parent_path}: is not a mapping, so it has no key "
+                raise ScenarioError(f"{parent_path}: is not a mapping, so it has no key "
                                     f"{token!r}, got {show(node)}")
         else:
             if not isinstance(node, list):
-                raise ScenarioError(f"{where}: {parent_path}: is not a list, so it has no index "
+                raise ScenarioError(f"{parent_path}: is not a list, so it has no index "
                                     f"[{token}], got {show(node)}")
             if token > len(node):
                 raise ScenarioError(
-                    f"{where}: {format_key_path(tokens[:depth + 1])}: index past the end of a "
-                    f"list of {len(node)} (index {len(node)} appends), got {token}")
+                    f"{format_key_path(tokens[:depth + 1])}: index past the end of a list of "
+                    f"{len(node)} (index {len(node)} appends), got {token}")
             if token == len(node):
                 node.append(None)
         if last:

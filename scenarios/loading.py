@@ -33,7 +33,7 @@ from typing import Any, Mapping, Sequence
 from pydrake.common.yaml import yaml_dump, yaml_load_typed
 
 from limb_mpc.scenarios.checks import check_file_name, validate_scenario
-from limb_mpc.scenarios.errors import ScenarioError, fail
+from limb_mpc.scenarios.errors import ScenarioError, fail, labelled
 from limb_mpc.scenarios.key_paths import apply_override, check_key_path, parse_key_path
 from limb_mpc.scenarios.schema import (BASE_VARIANT, STATE_DEFAULTS, THESIS_INITIAL_Q, Scenario,
                                        Variant)
@@ -120,33 +120,33 @@ def scenario_label(path_or_name) -> str:
     return str(locate_scenario(text))
 
 
-def parse_variants(raw: Any, where: str) -> list[Variant]:
+def parse_variants(raw: Any) -> list[Variant]:
     """The ``variants`` list of a file: mappings of ``name`` (unique, usable as a folder and array
-    name) and ``overrides`` (key path -> value)."""
+    name) and ``overrides`` (key path -> value). An error names the key path only."""
     if raw is None:
         return []
     if not isinstance(raw, list):
-        fail(where, "variants", "must be a list of {name, overrides} mappings", raw)
+        fail("variants", "must be a list of {name, overrides} mappings", raw)
     variants, seen = [], set()
     for i, entry in enumerate(raw):
         path = f"variants[{i}]"
         if not isinstance(entry, dict):
-            fail(where, path, "must be a mapping with keys name and overrides", entry)
+            fail(path, "must be a mapping with keys name and overrides", entry)
         for key in entry:
             if key not in ("name", "overrides"):
-                fail(where, f"{path}.{key}", "unknown key (known keys: name, overrides)",
+                fail(f"{path}.{key}", "unknown key (known keys: name, overrides)",
                      entry[key])
         name = entry.get("name")
-        check_file_name(where, f"{path}.name", name)
+        check_file_name(f"{path}.name", name)
         if name in seen:
-            fail(where, f"{path}.name", "must be unique among the variants", name)
+            fail(f"{path}.name", "must be unique among the variants", name)
         seen.add(name)
         overrides = entry.get("overrides") or {}
         if not isinstance(overrides, dict):
-            fail(where, f"{path}.overrides", "must be a mapping of key paths to values",
+            fail(f"{path}.overrides", "must be a mapping of key paths to values",
                  overrides)
         for key in overrides:
-            parse_key_path(key, f"{where}: {path}.overrides")
+            parse_key_path(key, f"{path}.overrides")
         variants.append(Variant(name=name, overrides=overrides))
     return variants
 
@@ -158,13 +158,14 @@ def read_scenario(path_or_name) -> ScenarioSource:
         return path_or_name
     path = locate_scenario(path_or_name)
     data = read_scenario_file(path)
-    variants = parse_variants(data.pop("variants", None), str(path))
+    with labelled(str(path)):
+        variants = parse_variants(data.pop("variants", None))
     return ScenarioSource(path, data, variants or [Variant(name=BASE_VARIANT)],
                           scenario_label(path_or_name))
 
 
 # ------------------------------------------------------------------------------ resolving
-def _fit_state_defaults(scenario: Scenario, data: Mapping, where: str) -> None:
+def _fit_state_defaults(scenario: Scenario, data: Mapping) -> None:
     """The per-joint state lists a file leaves out default to the thesis limb's 3 values; for an
     arm of another number of joints the velocities become zeros and the angles must be given."""
     try:
@@ -181,25 +182,25 @@ def _fit_state_defaults(scenario: Scenario, data: Mapping, where: str) -> None:
         else:
             default = THESIS_INITIAL_Q if key == "initial_q" else getattr(Scenario(), key)
             raise ScenarioError(
-                f"{where}: {key}: must be given for an arm of {n} joints (one angle per joint, "
-                f"rad; the default {default} is the 3-joint thesis limb's), got nothing")
+                f"{key}: must be given for an arm of {n} joints (one angle per joint, rad; the "
+                f"default {default} is the 3-joint thesis limb's), got nothing")
 
 
-def _typed(data: dict, where: str) -> Scenario:
-    check_data(data, Scenario, "<root>", where)
+def _typed(data: dict) -> Scenario:
+    check_data(data, Scenario)
     try:
         scenario = yaml_load_typed(schema=Scenario, data=yaml_dump(data), defaults=Scenario())
     except (RuntimeError, ValueError, TypeError) as error:
         # check_data mirrors the loader's rules, so this is a fallback for what it missed.
-        raise ScenarioError(f"{where}: <root>: {' '.join(str(error).split())}") from None
-    _fit_state_defaults(scenario, data, where)
+        raise ScenarioError(f"<root>: {error}") from None
+    _fit_state_defaults(scenario, data)
     return scenario
 
 
-def _resolved_value(data: dict, tokens: list, where: str):
+def _resolved_value(data: dict, tokens: list):
     """The value at a key path of the scenario that ``data`` resolves to, or None."""
     try:
-        resolved = scenario_data(_typed(copy.deepcopy(data), where))
+        resolved = scenario_data(_typed(copy.deepcopy(data)))
     except ValueError:  # ScenarioError too: the merged data's error is reported later
         return None
     if tokens[0] == "controller_arm" and "controller_arm" not in resolved:
@@ -213,42 +214,39 @@ def _resolved_value(data: dict, tokens: list, where: str):
     return node
 
 
-def _attempt(base_data: Mapping, layers: Sequence, where: str, validate: bool,
+def _attempt(base_data: Mapping, layers: Sequence, validate: bool,
              caps: WorkCaps | None = CAPS):
-    """(scenario, warnings or None) for the base data with the layers' key paths written."""
+    """(scenario, warnings or None) for the base data with the layers' key paths written; an
+    error or a warning names the key path only."""
     data = copy.deepcopy(dict(base_data))
     data.pop("variants", None)
     for _, pairs in layers:
         for path, value in pairs:
-            apply_override(data, path, value, where,
-                           defaults=lambda tokens: _resolved_value(data, tokens, where))
-    scenario = _typed(data, where)
-    notes = resolve_desired(scenario, data, where)
+            apply_override(data, path, value,
+                           defaults=lambda tokens: _resolved_value(data, tokens))
+    scenario = _typed(data)
+    notes = resolve_desired(scenario, data)
     if not validate:
         return scenario, None
-    warnings = notes + validate_scenario(scenario, where)
-    check_work(scenario, where, caps)
+    warnings = notes + validate_scenario(scenario)
+    check_work(scenario, caps)
     return scenario, warnings
 
 
 def _resolve_layers(base_data: Mapping, layers: Sequence, where: str, validate: bool,
                     caps: WorkCaps | None = CAPS):
-    """:func:`_attempt`; an error is relabelled with the layer it first appears with (see the
-    module docstring): each layer is ``(label, [(key path, value), ...])``."""
+    """:func:`_attempt`, its warnings named by ``where``; an error is named by the layer it first
+    appears with (see the module docstring), else by ``where``: each layer is
+    ``(label, [(key path, value), ...])``."""
     try:
-        return _attempt(base_data, layers, where, validate, caps)
+        scenario, warnings = _attempt(base_data, layers, validate, caps)
+        return scenario, warnings and [f"{where}: {warning}" for warning in warnings]
     except ScenarioError as error:
-        message = str(error)
+        problem = str(error)
     for k in range(len(layers), 0, -1):
-        try:
-            _attempt(base_data, layers[:k - 1], where, validate, caps)
-            before = None
-        except ScenarioError as earlier:
-            before = str(earlier)
-        if before != message:
+        if _fails_with(base_data, layers[:k - 1], validate, caps) != problem:
             label = layers[k - 1][0]
-            if k > 1 and _fails_with(base_data, [layers[k - 1]], where, validate,
-                                     caps) != message:
+            if k > 1 and _fails_with(base_data, [layers[k - 1]], validate, caps) != problem:
                 # Only the layers before it make this one wrong (a --set that clashes with one
                 # variant's override, or with another --set): name those without which this
                 # error is not the one given.
@@ -256,19 +254,18 @@ def _resolve_layers(base_data: Mapping, layers: Sequence, where: str, validate: 
                 needed = [name.removeprefix(f"{where}: ")
                           for j, (name, _) in enumerate(earlier)
                           if _fails_with(base_data, [*earlier[:j], *earlier[j + 1:],
-                                                     layers[k - 1]], where, validate,
-                                         caps) != message]
+                                                     layers[k - 1]], validate, caps) != problem]
                 if needed:
                     label = f"{label} (with {', '.join(needed)})"
-            raise ScenarioError(message.replace(f"{where}: ", f"{label}: ", 1)) from None
-    raise ScenarioError(message) from None
+            raise ScenarioError(f"{label}: {problem}") from None
+    raise ScenarioError(f"{where}: {problem}") from None
 
 
-def _fails_with(base_data: Mapping, layers: Sequence, where: str, validate: bool,
+def _fails_with(base_data: Mapping, layers: Sequence, validate: bool,
                 caps: WorkCaps | None) -> str | None:
-    """The error ``layers`` give on the base, or None."""
+    """The error ``layers`` give on the base (without its source), or None."""
     try:
-        _attempt(base_data, layers, where, validate, caps)
+        _attempt(base_data, layers, validate, caps)
     except ScenarioError as error:
         return str(error)
     return None
@@ -289,12 +286,6 @@ def resolve(base_data: Mapping, overrides: Mapping[str, Any] | Sequence = (),
     return _resolve_layers(base_data, layers, where, validate=False)[0]
 
 
-def _check_sets(sets: Sequence[SetArgument]) -> None:
-    for argument in sets:
-        path, value = argument
-        check_key_path(path, value, where=argument.where)
-
-
 def _choose(source: ScenarioSource, variants: Sequence[str] | None, where: str) -> list[Variant]:
     known = [v.name for v in source.variants]
     chosen = list(variants) if variants else known
@@ -308,7 +299,9 @@ def _choose(source: ScenarioSource, variants: Sequence[str] | None, where: str) 
 def _load(path_or_name, variants, sets, validate: bool, caps: WorkCaps | None = CAPS,
           with_base: bool = True):
     sets = _set_arguments(sets)
-    _check_sets(sets)
+    for argument in sets:
+        with labelled(argument.where):
+            check_key_path(*argument)
     source = read_scenario(path_or_name)
     where = source.label or str(source.path)
     base = name = None
@@ -339,7 +332,8 @@ def _base(source: ScenarioSource, sets: Sequence[SetArgument], where: str):
 def _scenario_name(scenario: Scenario, source: ScenarioSource, where: str) -> str:
     name = scenario.name or source.path.stem
     if not scenario.name:  # a given name is checked with the other fields, the stem here
-        check_file_name(where, "name", name)  # a file "...yaml" has the stem ".."
+        with labelled(where):
+            check_file_name("name", name)  # a file "...yaml" has the stem ".."
     return name
 
 

@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from limb_mpc.scenarios.errors import ScenarioError, fail
+from limb_mpc.scenarios.errors import ScenarioError, fail, labelled
 from limb_mpc.scenarios.key_paths import check_key_path
 from limb_mpc.scenarios.loading import (ScenarioSource, SetArgument, load_and_validate,
                                         read_scenario)
@@ -131,34 +131,34 @@ def _locate(path_or_name) -> Path:
     return path
 
 
-def _number(where: str, path: str, value: Any) -> float:
+def _number(path: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
-        fail(where, path, "must be a finite number", value)
+        fail(path, "must be a finite number", value)
     return float(value)
 
 
-def _distribution(where: str, path: str, raw: Any) -> tuple[str, list]:
+def _distribution(path: str, raw: Any) -> tuple[str, list]:
     if not isinstance(raw, dict) or len(raw) != 1 or next(iter(raw)) not in DISTRIBUTIONS:
-        fail(where, path, "must be one of {uniform: [lo, hi]}, {normal: [mean, std]}, "
-                          "{choice: [values...]}", raw)
+        fail(path, "must be one of {uniform: [lo, hi]}, {normal: [mean, std]}, "
+             "{choice: [values...]}", raw)
     (name, parameters), = raw.items()
     if name == "choice":
         if not isinstance(parameters, list) or not parameters:
-            fail(where, f"{path}.choice", "must be a non-empty list of values", parameters)
+            fail(f"{path}.choice", "must be a non-empty list of values", parameters)
         return name, list(parameters)
     if not isinstance(parameters, list) or len(parameters) != 2:
-        fail(where, f"{path}.{name}", "must be a list of two numbers", parameters)
-    first, second = (_number(where, f"{path}.{name}[{i}]", v) for i, v in enumerate(parameters))
+        fail(f"{path}.{name}", "must be a list of two numbers", parameters)
+    first, second = (_number(f"{path}.{name}[{i}]", v) for i, v in enumerate(parameters))
     if name == "uniform" and not first <= second:
-        fail(where, f"{path}.uniform", "must be [lo, hi] with lo <= hi", parameters)
+        fail(f"{path}.uniform", "must be [lo, hi] with lo <= hi", parameters)
     if name == "normal" and second < 0:
-        fail(where, f"{path}.normal[1]", "the standard deviation must be >= 0", parameters)
+        fail(f"{path}.normal[1]", "the standard deviation must be >= 0", parameters)
     return name, [first, second]
 
 
-def _count(where: str, path: str, value: Any, low: int) -> int:
+def _count(path: str, value: Any, low: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        fail(where, path, f"must be an integer >= {low}", value)
+        fail(path, f"must be an integer >= {low}", value)
     return value
 
 
@@ -166,53 +166,61 @@ def read_sweep(path_or_name) -> SweepSpec:
     """Read and check a sweep file (a bundled sweep's name or a path); raises
     :class:`ScenarioError` naming the file and key."""
     path = _locate(path_or_name)
-    where = str(path)
     data = read_scenario_file(path)
+    with labelled(str(path)):
+        spec = _spec(path, data)
+    _check_count(spec)  # from the lengths: a huge grid is refused before it is built
+    return spec
+
+
+def _spec(path: Path, data: dict) -> SweepSpec:
+    """The sweep file's checked data; an error names the key path only."""
     for key in data:
         if key not in SWEEP_KEYS:
-            fail(where, str(key), f"unknown key (known keys: {', '.join(SWEEP_KEYS)})", data[key])
+            fail(str(key), f"unknown key (known keys: {', '.join(SWEEP_KEYS)})", data[key])
     base = data.get("base")
     if not isinstance(base, str) or not base:
-        fail(where, "base", "must name a bundled scenario or a scenario file", base)
+        fail("base", "must name a bundled scenario or a scenario file", base)
     if ("/" in base or base.endswith((".yaml", ".yml"))) and not Path(base).is_absolute():
         base = str(path.parent / base)  # a path is relative to the sweep file
     grid = data.get("grid") or {}
     if not isinstance(grid, dict):
-        fail(where, "grid", "must be a mapping of key paths to lists of values", grid)
+        fail("grid", "must be a mapping of key paths to lists of values", grid)
     for key, values in grid.items():
-        check_key_path(key, values, where=f"{where}: grid")
+        with labelled("grid"):
+            check_key_path(key, values)
         if not isinstance(values, list) or not values:
-            fail(where, f"grid.{key}", "must be a non-empty list of values", values)
+            fail(f"grid.{key}", "must be a non-empty list of values", values)
     spec = SweepSpec(path=path, base=base, grid=dict(grid),
                      description=str(data.get("description") or ""))
     random = data.get("random")
     if random is not None:
         if not isinstance(random, dict):
-            fail(where, "random", "must be a mapping with keys samples, seed and keys", random)
+            fail("random", "must be a mapping with keys samples, seed and keys", random)
         for key in random:
             if key not in ("samples", "seed", "keys"):
-                fail(where, f"random.{key}", "unknown key (known keys: samples, seed, keys)",
+                fail(f"random.{key}", "unknown key (known keys: samples, seed, keys)",
                      random[key])
-        spec.samples = _count(where, "random.samples", random.get("samples"), 1)
-        spec.seed = _count(where, "random.seed", random.get("seed", 0), 0)
+        spec.samples = _count("random.samples", random.get("samples"), 1)
+        spec.seed = _count("random.seed", random.get("seed", 0), 0)
         keys = random.get("keys")
         if not isinstance(keys, dict) or not keys:
-            fail(where, "random.keys", "must map key paths to distributions", keys)
+            fail("random.keys", "must map key paths to distributions", keys)
         for key, raw in keys.items():
-            check_key_path(key, raw, where=f"{where}: random.keys")
+            with labelled("random.keys"):
+                check_key_path(key, raw)
             if key in grid:
-                fail(where, f"random.keys.{key}", "is swept by the grid already", raw)
-            spec.distributions[key] = _distribution(where, f"random.keys.{key}", raw)
+                fail(f"random.keys.{key}", "is swept by the grid already", raw)
+            spec.distributions[key] = _distribution(f"random.keys.{key}", raw)
     variants = data.get("variants")
     if variants is not None:
         if not isinstance(variants, list) or not variants or not all(
                 isinstance(v, str) for v in variants):
-            fail(where, "variants", "must be a non-empty list of the base's variant names",
+            fail("variants", "must be a non-empty list of the base's variant names",
                  variants)
         spec.variants = list(variants)
     if not spec.grid and not spec.distributions:
-        fail(where, "grid", "a sweep needs a grid or random keys", None)
-    _check_count(spec)  # from the lengths: a huge grid is refused before it is built
+        fail("grid", "a sweep needs a grid or random keys", None)
     return spec
 
 

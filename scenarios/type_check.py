@@ -64,23 +64,23 @@ def unknown_key_hint(schema, key, value, known) -> str:
     return f"did you mean {close[0]!r}?" if close else f"known keys: {', '.join(known)}"
 
 
-def _check_primitive(value, schema, path: str, where: str) -> None:
+def _check_primitive(value, schema, path: str) -> None:
     if schema is float:
         ok = type(value) in (int, float)
         if type(value) is int and ok:
             try:
                 float(value)
             except OverflowError:
-                fail(where, path, "must be a number of magnitude below 1.8e308", value)
+                fail(path, "must be a number of magnitude below 1.8e308", value)
     elif schema is int:
         ok = type(value) is int or (type(value) is float and value.is_integer())
     else:
         ok = type(value) is schema
     if not ok:
-        fail(where, path, f"must be {describe(schema)}", value)
+        fail(path, f"must be {describe(schema)}", value)
 
 
-def _check_required(value: dict, schema, prefix: str, where: str) -> None:
+def _check_required(value: dict, schema, prefix: str) -> None:
     """The keys the schema's :data:`~limb_mpc.scenarios.schema.REQUIRED_KEYS` name, given (not
     null) in ``value``."""
     from limb_mpc.scenarios.schema import REQUIRED_KEYS
@@ -93,11 +93,11 @@ def _check_required(value: dict, schema, prefix: str, where: str) -> None:
         if all(value.get(key) is None for key in rule.keys):
             alternatives = "".join(f", or {key}" for key in rule.keys[1:])
             condition = f" for a {rule.when[1]} {rule.when[0]}" if rule.when else ""
-            raise ScenarioError(f"{where}: {prefix}{rule.keys[0]}: must be given"
-                                f"{alternatives}{condition} (it has no default), got nothing")
+            raise ScenarioError(f"{prefix}{rule.keys[0]}: must be given{alternatives}"
+                                f"{condition} (it has no default), got nothing")
 
 
-def check_data(value: Any, schema, path: str, where: str) -> None:
+def check_data(value: Any, schema, path: str = "<root>") -> None:
     """Raise :class:`ScenarioError` at the first value that ``schema`` does not admit (an
     unknown key, a wrong type, a null where a value is needed), naming its key path."""
     inner = optional_inner(schema)
@@ -106,29 +106,29 @@ def check_data(value: Any, schema, path: str, where: str) -> None:
             return
         schema = inner
     if value is None:
-        fail(where, path, f"must be {describe(schema)}, not null", value)
+        fail(path, f"must be {describe(schema)}, not null", value)
     if schema in (float, int, str, bool):
-        _check_primitive(value, schema, path, where)
+        _check_primitive(value, schema, path)
         return
     if typing.get_origin(schema) is list:
         (item,) = typing.get_args(schema)
         if not isinstance(value, list):
-            fail(where, path, f"must be {describe(schema)}", value)
+            fail(path, f"must be {describe(schema)}", value)
         for i, element in enumerate(value):
-            check_data(element, item, f"{path}[{i}]", where)
+            check_data(element, item, f"{path}[{i}]")
         return
     fields = schema_fields(schema)
     if fields is None:
         raise TypeError(f"no checker for schema type {schema!r}")  # a bug in the schema
     if not isinstance(value, dict):
-        fail(where, path, f"must be {describe(schema)}", value)
+        fail(path, f"must be {describe(schema)}", value)
     prefix = "" if path == "<root>" else f"{path}."
     for key, sub_value in value.items():
         if key not in fields:
             hint = unknown_key_hint(schema, key, sub_value, fields)
-            fail(where, f"{prefix}{key}", f"unknown key ({hint})", sub_value)
-        check_data(sub_value, fields[key], f"{prefix}{key}", where)
-    _check_required(value, schema, prefix, where)
+            fail(f"{prefix}{key}", f"unknown key ({hint})", sub_value)
+        check_data(sub_value, fields[key], f"{prefix}{key}")
+    _check_required(value, schema, prefix)
     if dataclasses.is_dataclass(schema):
         # Fields validated on assignment (Disturbance.profile, .kind) are tried on a probe, so
         # their error carries the key path too.
@@ -139,4 +139,4 @@ def check_data(value: Any, schema, path: str, where: str) -> None:
                     setattr(probe, key, sub_value)
                 except ValueError as error:
                     message = str(error).removeprefix(f"{key}: ")
-                    raise ScenarioError(f"{where}: {prefix}{key}: {message}") from None
+                    raise ScenarioError(f"{prefix}{key}: {message}") from None

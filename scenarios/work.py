@@ -43,7 +43,7 @@ The budget is not lifted by ``--force``: it bounds the run the caps let through.
 import math
 from dataclasses import dataclass
 
-from limb_mpc.scenarios.errors import ScenarioError
+from limb_mpc.scenarios.errors import ScenarioError, labelled
 from limb_mpc.scenarios.schema import Scenario
 
 __all__ = ["WorkCaps", "CAPS", "RunBudget", "run_budget", "check_work", "check_frames"]
@@ -94,12 +94,11 @@ def _count(value: float) -> str:
     return f"{value:.3g}"
 
 
-def _refuse(where: str, path: str, what: str, cap: str, value) -> None:
-    raise ScenarioError(f"{where}: {path}: {what}, past the cap of {cap} ({_FORCE}), "
-                        f"got {value}")
+def _refuse(path: str, what: str, cap: str, value) -> None:
+    raise ScenarioError(f"{path}: {what}, past the cap of {cap} ({_FORCE}), got {value}")
 
 
-def _per_period(where, s: Scenario, period_path: str, period: float, default: float,
+def _per_period(s: Scenario, period_path: str, period: float, default: float,
                 noun: str, cap: float) -> None:
     """``duration / period`` of ``noun`` against ``cap``; the period is blamed when it is below
     its default, else the duration."""
@@ -107,42 +106,43 @@ def _per_period(where, s: Scenario, period_path: str, period: float, default: fl
     if count <= cap:
         return
     if period < default:
-        _refuse(where, period_path, f"{_count(count)} {noun} in duration = {s.duration} s",
+        _refuse(period_path, f"{_count(count)} {noun} in duration = {s.duration} s",
                 f"{cap:.0f}", period)
-    _refuse(where, "duration", f"{_count(count)} {noun} at {period_path} = {period} s",
+    _refuse("duration", f"{_count(count)} {noun} at {period_path} = {period} s",
             f"{cap:.0f}", s.duration)
 
 
-def check_work(s: Scenario, where: str, caps: WorkCaps | None = CAPS) -> None:
+def check_work(s: Scenario, caps: WorkCaps | None = CAPS) -> None:
     """Raise :class:`ScenarioError` naming the field if the validated scenario ``s`` asks for
     more work than ``caps`` allow (None: no caps)."""
     if caps is None:
         return
     defaults = Scenario()
-    _per_period(where, s, "controller.dt", s.controller.dt, defaults.controller.dt,
+    _per_period(s, "controller.dt", s.controller.dt, defaults.controller.dt,
                 "controller updates", caps.controller_updates)
-    _per_period(where, s, "simulator.max_step_size", s.simulator.max_step_size,
+    _per_period(s, "simulator.max_step_size", s.simulator.max_step_size,
                 defaults.simulator.max_step_size, "integrator steps or more",
                 caps.integrator_steps)
-    _per_period(where, s, "log_period", s.log_period, defaults.log_period, "logged samples",
+    _per_period(s, "log_period", s.log_period, defaults.log_period, "logged samples",
                 caps.logged_samples)
     if s.max_speed > caps.joint_speed:
-        _refuse(where, "max_speed", "a joint this fast takes the integrator ever smaller steps",
+        _refuse("max_speed", "a joint this fast takes the integrator ever smaller steps",
                 f"{caps.joint_speed:g} rad/s", s.max_speed)
     rate = s.simulator.target_realtime_rate
     if rate > 0 and s.duration / rate > caps.paced_wall_time:
-        _refuse(where, "simulator.target_realtime_rate",
+        _refuse("simulator.target_realtime_rate",
                 f"paced to take {_count(s.duration / rate)} s of wall time for duration = "
                 f"{s.duration} s", f"{caps.paced_wall_time:.0f} s", rate)
 
 
 def check_frames(simulated_time: float, fps: float, where: str,
                  caps: WorkCaps | None = CAPS) -> None:
-    """Raise :class:`ScenarioError` if an animation at ``fps`` of ``simulated_time`` s has more
-    frames than the cap."""
+    """Raise :class:`ScenarioError`, naming ``where`` (the run), if an animation at ``fps`` of
+    ``simulated_time`` s has more frames than the cap."""
     if caps is None or not math.isfinite(simulated_time):
         return
     frames = math.floor(simulated_time * fps) + 1
     if frames > caps.animation_frames:
-        _refuse(where, "--fps", f"{_count(frames)} frames for the run's {simulated_time:g} s",
-                f"{caps.animation_frames:.0f} frames", fps)
+        with labelled(where):
+            _refuse("--fps", f"{_count(frames)} frames for the run's {simulated_time:g} s",
+                    f"{caps.animation_frames:.0f} frames", fps)
