@@ -222,8 +222,7 @@ def _attempt(base_data: Mapping, layers: Sequence, validate: bool,
     data.pop("variants", None)
     for _, pairs in layers:
         for path, value in pairs:
-            apply_override(data, path, value,
-                           defaults=lambda tokens: _resolved_value(data, tokens))
+            apply_override(data, path, value, defaults=lambda tokens: _resolved_value(data, tokens))
     scenario = _typed(data)
     notes = resolve_desired(scenario, data)
     if not validate:

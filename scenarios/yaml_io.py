@@ -16,7 +16,8 @@ import yaml
 
 from limb_mpc.scenarios.errors import ScenarioError, show
 
-__all__ = ["MAX_YAML_VALUES", "MAX_YAML_DEPTH", "read_scenario_file", "parse_yaml_value", "dump_yaml", "flow_yaml"]
+__all__ = ["MAX_YAML_VALUES", "MAX_YAML_DEPTH", "read_scenario_file", "parse_yaml_value",
+           "dump_yaml", "flow_yaml"]
 
 # The most values (scalars, lists, mappings) a document may expand to, and the deepest it may
 # nest. The largest bundled scenario, a 7-joint arm given in full, holds a few hundred values,
