@@ -134,8 +134,7 @@ def parse_variants(raw: Any) -> list[Variant]:
             fail(path, "must be a mapping with keys name and overrides", entry)
         for key in entry:
             if key not in ("name", "overrides"):
-                fail(f"{path}.{key}", "unknown key (known keys: name, overrides)",
-                     entry[key])
+                fail(f"{path}.{key}", "unknown key (known keys: name, overrides)", entry[key])
         name = entry.get("name")
         check_file_name(f"{path}.name", name)
         if name in seen:
@@ -143,8 +142,7 @@ def parse_variants(raw: Any) -> list[Variant]:
         seen.add(name)
         overrides = entry.get("overrides") or {}
         if not isinstance(overrides, dict):
-            fail(f"{path}.overrides", "must be a mapping of key paths to values",
-                 overrides)
+            fail(f"{path}.overrides", "must be a mapping of key paths to values", overrides)
         for key in overrides:
             parse_key_path(key, f"{path}.overrides")
         variants.append(Variant(name=name, overrides=overrides))
