@@ -9,17 +9,15 @@ sweep_engines`) keeps what building a diagram would otherwise make again for eac
 * the diagram's kernels (:func:`limb_mpc.diagrams.simulation.compile_kernels`: the plant's
   forward dynamics and push Jacobians, the controller's residual, the observer's momentum),
   which would otherwise be looked up in the kernel cache and loaded anew;
-* the controller's :class:`~limb_mpc.systems.mpc_problem.MpcProblem`: its Drake program, the
-  conditioning of its variables, the solver and, for the SQP, the cost's Hessian, the limits'
-  matrix and the condensing read from the program at its first solve.
+* the controller's :class:`~limb_mpc.systems.mpc_problem.MpcProblem`: its Taylor maps, the
+  cost's Hessian, the limits' rows, its residual kernel and, for the SQP, its curvature kernel
+  and the kernel of one whole iteration (each controller builds its own solver on it).
 
 Both are keyed by everything they are built from (:func:`part_key`), so two arguments share a
 part only when they hold the same values (a point whose push the controller models gets a
 problem of its own). Reuse gives the same arrays, to the bit, as building afresh: the kernels
-are functions of their inputs alone, and a problem holds no memory between updates (each loads
-it afresh; the warm start and the held torque live in the Context) except its torque box and
-strength capacity, which the controller sets back when it takes the problem
-(:meth:`~limb_mpc.systems.mpc.ModelPredictiveController.restore_problem`).
+are functions of their inputs alone, and nothing changes a problem once built (each update is
+a description of its own; the warm start and the held torque live in the Context).
 
 A System belongs to one Diagram, so the LeafSystems are built for each diagram, and Drake 1.51
 never frees one written in Python (~0.65 MiB a diagram, limb_mpc.diagrams.pool). Where the
@@ -131,17 +129,11 @@ class BuiltParts:
         """The :class:`~limb_mpc.diagrams.simulation.ArmDiagram` that ``build_diagram(**arguments)``
         would build (its kernels and problem from this object), or one built before from the
         same arguments (but ``q0`` and ``v0`` where the diagram does not start from them): the
-        caller sets the arm's state in the Context it makes (module docstring). A diagram handed
-        out again has its problem restored as a fresh one
-        (:meth:`~limb_mpc.systems.mpc.ModelPredictiveController.restore_problem`)."""
+        caller sets the arm's state in the Context it makes (module docstring)."""
         settings = arguments.get("settings")
         starts_from_state = settings is not None and (settings.sensing is not None
                                                        or settings.observer is not None)
         key = {name: value for name, value in arguments.items()
                if starts_from_state or name not in ("q0", "v0")}
-        reused = self.reused["diagram"]
-        handles = self._get("diagram", tuple(sorted(key.items())),
-                            lambda: build_diagram(**arguments, parts=self))
-        if self.reused["diagram"] > reused:
-            handles.controller.restore_problem()
-        return handles
+        return self._get("diagram", tuple(sorted(key.items())),
+                         lambda: build_diagram(**arguments, parts=self))

@@ -2,12 +2,16 @@
 
 The optimal-control problem it solves every ``dt`` is :class:`~limb_mpc.systems.mpc_problem.MpcProblem`
 (its formulation and transcription are written there and in docs/formulation.md, "The
-optimal-control problem"); what an update does when a solve fails is
-:func:`~limb_mpc.systems.mpc_policy.solve_with_retries`. This module is the shell around them:
-ports, the discrete state that carries an update's memory (the held torque, the warm start,
-whether a solve has succeeded, the status row, the plan the quick action follows, the torques
-set during the sensing delay), one periodic update, the PD quick action and the compensation of
-the sensing delay.
+optimal-control problem"), built once; each update asks it for that update's description
+(:meth:`~limb_mpc.systems.mpc_problem.MpcProblem.describe`, the torque box narrowed by tiring
+muscles) and hands the description to its solver (:func:`~limb_mpc.systems.mpc_solvers.make_solver`)
+through :func:`~limb_mpc.systems.mpc_policy.solve_with_retries`, what an update does when a solve
+fails. This module is the shell around them: ports, the discrete state that carries an update's
+memory (the held torque, the warm start, whether a solve has succeeded, the status row, the plan
+the quick action follows, the torques set during the sensing delay), one periodic update, the PD
+quick action and the compensation of the sensing delay. Neither the problem nor the solver keeps
+anything of an update, so one controller (and one problem shared by many) serves any number of
+Contexts and runs.
 """
 
 from typing import Sequence
@@ -22,6 +26,7 @@ from limb_mpc.systems.joint_stops import JointStops
 from limb_mpc.systems.strength import Strength
 from limb_mpc.systems.mpc_policy import UpdateOutcome, solve_with_retries
 from limb_mpc.systems.mpc_problem import MpcProblem
+from limb_mpc.systems.mpc_solvers import make_solver
 from limb_mpc.systems.mpc_settings import MpcSettings, ObserverSettings, QuickActionSettings
 from limb_mpc.systems.mpc_status import SolverStatus
 
@@ -53,14 +58,16 @@ class ModelPredictiveController(LeafSystem):
       ``settings.quick_action``. ``solver_status`` (SolverStatus.SIZE): the last update's
       statistics.
 
-    ``problem`` is the :class:`MpcProblem` it loads and solves; it holds no memory between
-    updates (each update loads it afresh), so one controller serves any number of Contexts.
+    ``problem`` is the :class:`MpcProblem` it describes every update by and ``solver`` (built
+    here, :func:`~limb_mpc.systems.mpc_solvers.make_solver`) what solves the descriptions;
+    neither holds anything of an update, so one controller serves any number of Contexts.
     Passing ``problem`` in shells one already built for the same arguments (a sweep's worker
-    builds one for all its points of the same settings, limb_mpc.diagrams.reuse), its torque box
-    and strength capacity set back to the fresh ones (:meth:`restore_problem`).
+    builds one for all its points of the same settings, limb_mpc.diagrams.reuse).
     ``model`` is the controller's own arm (the plant's by default, so model mismatch can be
     studied). ``solver`` may be any object with ``Solve(prog, initial_guess, options)`` to inject
-    faults in tests. ``residual_evaluator`` is handed to the problem (see :class:`MpcProblem`).
+    faults in tests (run on the program of an
+    :class:`~limb_mpc.systems.mpc_solvers.NlpSolver`). ``residual_evaluator`` is handed to the
+    problem (see :class:`MpcProblem`).
     ``joint_stops`` are the body's joint stops as the model knows them (None: none;
     :class:`~limb_mpc.systems.mpc_problem.MpcProblem` puts them in the residual).
     ``fatigue_aware`` adds the input ``capacity`` (2n, the muscles' residual capacity,
@@ -76,15 +83,13 @@ class ModelPredictiveController(LeafSystem):
                  fatigue_aware: bool = False, strength: Strength | None = None,
                  problem: MpcProblem | None = None):
         super().__init__()
-        given = problem is not None
         if problem is None:
-            problem = MpcProblem(model, settings, measured, known, solver, residual_evaluator,
+            problem = MpcProblem(model, settings, measured, known, residual_evaluator,
                                  joint_stops=joint_stops, strength=strength)
         self.problem = problem
+        self.solver = make_solver(problem, solver)
         self.joint_stops = joint_stops
         self.model, self.settings = model, problem.settings  # validated by the problem
-        if given:
-            self.restore_problem()
         settings, n = problem.settings, problem.n
         self.measured, self.known = problem.measured, problem.known
         self.n, self.k, self.dt = n, problem.k, problem.dt
@@ -93,7 +98,7 @@ class ModelPredictiveController(LeafSystem):
                                  model.tau_lower, model.tau_upper)
         self._torque_index = self.DeclareDiscreteState(BasicVector(initial_torque))
         # The last accepted solution (the next warm start) and whether there is one yet.
-        self._guess_index = self.DeclareDiscreteState(problem.prog.num_vars())
+        self._guess_index = self.DeclareDiscreteState(problem.size)
         self._solved_index = self.DeclareDiscreteState(1)
         # The SQP's multipliers at that solution (NaN where the solve gave none): the warm
         # start is the Context's, so one diagram serves any number of Contexts.
@@ -131,14 +136,6 @@ class ModelPredictiveController(LeafSystem):
         self.solver_status_port = self.DeclareStateOutputPort("solver_status", self._status_index)
         self.DeclarePeriodicDiscreteUpdateEvent(self.dt, 0.0, self._update)
 
-    def restore_problem(self) -> None:
-        """Set the problem's torque box and strength capacity back to a fresh problem's: the
-        two things an update leaves in the problem (tiring muscles narrow them), for a problem
-        or a diagram that runs again from the start."""
-        self.problem.set_torque_limits(self.model.tau_lower, self.model.tau_upper)
-        if self.problem.strength is not None:
-            self.problem.set_strength_capacity(np.ones(2 * self.problem.n))
-
     def last_solution(self, context) -> np.ndarray | None:
         """The decision vector the last successful update accepted (None before one)."""
         if context.get_discrete_state(self._solved_index).get_value()[0] <= 0:
@@ -174,27 +171,32 @@ class ModelPredictiveController(LeafSystem):
         estimate_port = self.estimated_disturbance_port
         estimate = (np.asarray(estimate_port.Eval(context), dtype=float)
                     if estimate_port is not None and estimate_port.HasValue(context) else None)
+        # Tiring muscles give today's strength: the torque box and the strength surfaces
+        # scaled by the residual capacity (the fresh ones without it).
+        box, capacity = (None, None), None
         if self.capacity_port is not None and self.capacity_port.HasValue(context):
             capacity = self.capacity_port.Eval(context)
-            problem.set_torque_limits(self.model.tau_lower * capacity[n:],
-                                      self.model.tau_upper * capacity[:n])
-            if problem.strength is not None:
-                problem.set_strength_capacity(capacity)
-        problem.load(q0, v0, desired[:n], desired[n:],
-                     problem.modelled_forces(t, np.asarray(measured)), estimate)
+            box = (self.model.tau_lower * capacity[n:], self.model.tau_upper * capacity[:n])
+        update = problem.describe(q0, v0, desired[:n], desired[n:],
+                                  problem.modelled_forces(t, np.asarray(measured)), estimate,
+                                  *box, strength_capacity=capacity)
         # If nothing solves, the last good torque is held; before any solve has succeeded, the
         # torque that holds the model still against gravity (the thesis's 1 N m first guess
         # would fling the 0.1 kg hand).
-        held = last_torque if solved_before else problem.gravity_torque()
+        held = last_torque if solved_before else update.gravity_torque()
         # The first update starts from the initial torque (thesis Table 5: 1 N m), later ones
-        # from the last solution shifted one step.
-        warm = (problem.shifted_guess(
-                    context.get_discrete_state(self._guess_index).get_value(),
-                    context.get_discrete_state(self._multipliers_index).get_value())
-                if solved_before else problem.rollout_guess(
-                    context.get_discrete_state(self._torque_index).get_value()))
-        outcome = solve_with_retries(problem, warm, held,
-                                     relax=self.settings.infeasible_limits == "relax")
+        # from the last solution shifted one step, with its multipliers shifted alike.
+        if solved_before:
+            warm = problem.shifted_guess(
+                context.get_discrete_state(self._guess_index).get_value())
+            multipliers = problem.shifted_multipliers(
+                context.get_discrete_state(self._multipliers_index).get_value())
+        else:
+            warm = update.rollout_guess(context.get_discrete_state(self._torque_index).get_value())
+            multipliers = None
+        outcome = solve_with_retries(self.solver, update, warm, held,
+                                     relax=self.settings.infeasible_limits == "relax",
+                                     warm_multipliers=multipliers)
         self._write(discrete_state, outcome, x, t)
 
     def _write(self, discrete_state, outcome: UpdateOutcome, x, t: float) -> None:

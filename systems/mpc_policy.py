@@ -8,15 +8,16 @@ that holds the model against gravity; a restart from the rollout under zero torq
 moving too fast to stop inside the window makes them infeasible whatever the guess). A solver
 that reports the limits infeasible skips the remaining restarts and goes to the relaxed solve;
 one whose verdict rests on the linearisation at its guess (the SQP's,
-``problem.infeasible_whatever_the_guess`` False) is heard only from the second guess on: an
+``solver.infeasible_whatever_the_guess`` False) is heard only from the second guess on: an
 infeasible warm start goes on to the gravity restart (on reach_sequence at 2.6 s the SQP's warm
 start finds the limits infeasible where its restart and SNOPT keep them).
 When nothing solves, the update holds the torque it is given (the last good one). Every update
 is recorded as one row of :class:`~limb_mpc.systems.mpc_status.SolverStatus` columns.
 
-The policy needs of the problem only ``solve(guess, relax_limits)``, ``rollout_guess(torque)``
-and ``gravity_torque()`` (:class:`limb_mpc.systems.mpc_problem.MpcProblem` has them), so it can
-be tested with a fake.
+The policy needs of the solver only ``solve(update, guess, relax_limits, multipliers)``
+(:mod:`limb_mpc.systems.mpc_solvers` has them) and of the update only ``rollout_guess(torque)``
+and ``gravity_torque()`` (:class:`limb_mpc.systems.mpc_problem.ProblemDescription` has them), so
+it can be tested with fakes.
 """
 
 import math
@@ -28,7 +29,7 @@ import numpy as np
 from limb_mpc.systems.mpc_status import Attempt, SolverStatus
 
 if TYPE_CHECKING:
-    from limb_mpc.systems.mpc_problem import SolveOutcome
+    from limb_mpc.systems.mpc_solvers import SolveOutcome
 
 __all__ = ["UpdateOutcome", "solve_with_retries"]
 
@@ -37,13 +38,21 @@ __all__ = ["UpdateOutcome", "solve_with_retries"]
 _STATUS_COLUMNS = np.array(list(SolverStatus))
 
 
-class RetriedProblem(Protocol):
+class RetriedUpdate(Protocol):
+    """One update's problem, as the policy makes its restarts' guesses."""
+
+    def rollout_guess(self, torque) -> np.ndarray: ...
+    def gravity_torque(self) -> np.ndarray: ...
+
+
+class RetryingSolver(Protocol):
+    """A solver of an update, as the policy calls it."""
+
     # Optional (True where absent): whether an infeasible verdict holds whatever the guess.
     # infeasible_whatever_the_guess: bool
 
-    def solve(self, guess: np.ndarray, relax_limits: bool = False) -> "SolveOutcome": ...
-    def rollout_guess(self, torque) -> np.ndarray: ...
-    def gravity_torque(self) -> np.ndarray: ...
+    def solve(self, update, guess: np.ndarray, relax_limits: bool = False,
+              multipliers: np.ndarray | None = None) -> "SolveOutcome": ...
 
 
 @dataclass
@@ -75,19 +84,24 @@ class UpdateOutcome:
         return row
 
 
-def solve_with_retries(problem: RetriedProblem, warm_guess: np.ndarray, held_torque: np.ndarray,
-                       relax: bool) -> UpdateOutcome:
-    """Solve the loaded ``problem`` from ``warm_guess``, then the restarts, then (``relax``) the
-    relaxed limits, as the module docstring says; hold ``held_torque`` if nothing solves."""
-    restarts = [(Attempt.GRAVITY_RESTART, lambda: problem.rollout_guess(problem.gravity_torque())),
-                (Attempt.ZERO_RESTART, lambda: problem.rollout_guess(np.zeros(len(held_torque))))]
+def solve_with_retries(solver: RetryingSolver, update: RetriedUpdate, warm_guess: np.ndarray,
+                       held_torque: np.ndarray, relax: bool,
+                       warm_multipliers: np.ndarray | None = None) -> UpdateOutcome:
+    """Solve ``update`` with ``solver`` from ``warm_guess``, then the restarts, then
+    (``relax``) the relaxed limits, as the module docstring says; hold ``held_torque`` if
+    nothing solves. ``warm_multipliers`` (those of the solution the warm guess was shifted
+    from) go with the warm guess, to its first solve and to the relaxed one."""
+    restarts = [(Attempt.GRAVITY_RESTART, lambda: update.rollout_guess(update.gravity_torque())),
+                (Attempt.ZERO_RESTART, lambda: update.rollout_guess(np.zeros(len(held_torque))))]
     attempts = [(Attempt.WARM_START, lambda: warm_guess)] + restarts
     # An SQP's verdict is heard out from a second guess (the module docstring).
-    first_verdict_holds = getattr(problem, "infeasible_whatever_the_guess", True)
+    first_verdict_holds = getattr(solver, "infeasible_whatever_the_guess", True)
     solve_time, failures, code = 0.0, 0, math.nan
     while attempts:
         attempt, make_guess = attempts.pop(0)
-        outcome = problem.solve(make_guess(), relax_limits=attempt == Attempt.RELAXED)
+        warm = attempt in (Attempt.WARM_START, Attempt.RELAXED)
+        outcome = solver.solve(update, make_guess(), relax_limits=attempt == Attempt.RELAXED,
+                               multipliers=warm_multipliers if warm else None)
         solve_time += outcome.solve_time
         code = outcome.solver_code
         if outcome.success:

@@ -24,12 +24,18 @@ crosses into Python once per evaluation whatever the window. This is the same op
 thesis's single-shooting form (which eliminates ``a`` too, through ``a = M^-1 (tau - h + J^T F)``),
 but the dynamics stay constraints, which keeps long windows well conditioned.
 
-:class:`MpcProblem` is built once for an arm, the settings and the modelled disturbances. Each
-update loads its data with :meth:`MpcProblem.load` (the measured and desired states, the modelled
-forces, the observer's estimate), which changes only bounds, the cost's coefficients and the
-residual's parameters, and solves from a guess with :meth:`MpcProblem.solve`. :meth:`MpcProblem.description` hands
-any other solver the same problem as matrices and one residual call (:class:`ProblemDescription`),
-so that nobody writes the cost or the limits again.
+Code. :class:`MpcProblem` is built once for an arm, the settings and the modelled disturbances:
+the Taylor maps, the cost's Hessian, the limit rows, the residual kernel and, for the SQP, its
+curvature kernel and, where it applies, the kernel of one whole SQP iteration
+(``limb_mpc.systems.condensed_step``). It holds nothing of an update. :meth:`MpcProblem.describe`
+gives one update as a :class:`ProblemDescription`, frozen: the measured and desired states, the
+modelled forces, the observer's estimate, the torque box and the strength capacity of that
+update, the cost's linear terms and the limits' bounds that follow from them, and the residual,
+its curvature and the guesses there. The solvers (``limb_mpc.systems.mpc_solvers``: SNOPT and
+IPOPT through a Drake program of their own, the SQP on the arrays) take a description and solve
+it. The description is the seam: the solvers import this module and this module imports no
+solver, so the formulation is written once, here, and a problem shared by any number of
+controllers, Contexts and runs is never changed by one of them.
 
 What the model knows of each disturbance kind (docs/formulation.md, "What each kind of
 disturbance gives the model"): ``unknown`` never enters; ``measured`` enters with its current
@@ -41,22 +47,13 @@ the average push over each step (which is also zero over a whole period: see
 systems.disturbances).
 """
 
-import math
-import time
-from dataclasses import dataclass
-from typing import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Sequence
 
 import numpy as np
-from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
-from pydrake.solvers import (
-    IpoptSolver,
-    MathematicalProgram,
-    SnoptSolver,
-    SolutionResult,
-    SolverOptions,
-)
 
-from limb_mpc.systems import condensed_step, dynamics, kernels, sqp
+from limb_mpc.systems import condensed_step, dynamics, kernels
 from limb_mpc.systems.arm_parameters import ArmParameters
 from limb_mpc.systems.disturbances import Disturbance, force_vector, mean_force_vector
 from limb_mpc.systems.joint_stops import (JointStops, passive_moment, passive_moment_curvature,
@@ -64,7 +61,7 @@ from limb_mpc.systems.joint_stops import (JointStops, passive_moment, passive_mo
 from limb_mpc.systems.mpc_settings import MpcSettings
 from limb_mpc.systems.strength import Strength
 
-__all__ = ["MpcProblem", "ProblemDescription", "ProgramLayout", "SolveOutcome"]
+__all__ = ["MpcProblem", "ProblemDescription", "ProgramLayout"]
 
 # The largest window (k n accelerations) whose SQP iteration is generated as one kernel
 # (systems.condensed_step). Its code grows with the window and the arm (each step's residual
@@ -74,107 +71,224 @@ __all__ = ["MpcProblem", "ProblemDescription", "ProgramLayout", "SolveOutcome"]
 CONDENSED_KERNEL_MAX_ACCELERATIONS = 30
 
 
-@dataclass
+def _frozen(array) -> np.ndarray:
+    """``array`` as a float array no one writes to (a copy where it is not one already)."""
+    array = np.array(array, dtype=float, order="C")
+    array.flags.writeable = False
+    return array
+
+
+@dataclass(frozen=True)
 class ProgramLayout:
     """The positions of the decision variables in the problem's decision vector: the
     accelerations over each step and the torques. The predicted states are not variables: they
     follow linearly from the measured state and the accelerations
-    (:meth:`MpcProblem.predicted_states`)."""
+    (:meth:`ProblemDescription.predicted_states`)."""
 
-    a: list[np.ndarray]  # accelerations over steps 0..k-1, n each
-    tau: list[np.ndarray]  # one torque (constant mode) or one per step (per_step mode)
+    a: tuple[np.ndarray, ...]  # accelerations over steps 0..k-1, n each
+    tau: tuple[np.ndarray, ...]  # one torque (constant mode) or one per step (per_step mode)
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class ProblemDescription:
-    """The loaded problem over the decision vector ``x`` (:class:`ProgramLayout`) as plain arrays:
+    """One update of an :class:`MpcProblem` over the decision vector ``x``
+    (:class:`ProgramLayout`), made by :meth:`MpcProblem.describe` and never changed after:
 
         minimise   1/2 x^T cost_hessian x + cost_linear^T x + cost_constant
         subject to residual(x) = 0,
                    limit_lower <= limit_matrix x <= limit_upper      (the predicted angles)
-                   variable_lower <= x <= variable_upper             (the torque limits)
+                   variable_lower <= x <= variable_upper             (the torque box)
+                   strength_rows(x) <= 0                             (with strength surfaces)
 
     The predicted states are ``q_y = q_0 + y dt v_0 + angle_map[y] x`` and
     ``v_y = v_0 + speed_map[y] x``, y = 0..k (eq 3.8), so ``limit_matrix`` is ``angle_map[1:]``
-    stacked. ``cost_hessian``, the maps and ``limit_matrix`` never change; the rest follow each
-    :meth:`MpcProblem.load`. ``residual(x)`` returns the dynamics residual (k n,) and its exact
-    Jacobian (k n, len(x)) from one kernel call; it reads the problem's loaded data, so it
-    describes the last load."""
+    stacked. ``cost_hessian``, the maps and ``limit_matrix`` are the problem's (the same for
+    every update); the fields are this update's. ``residual(x)`` returns the dynamics residual
+    (k n) and its exact Jacobian (k n, len(x)) from one kernel call.
 
-    layout: ProgramLayout
-    angle_map: np.ndarray  # (k + 1, n, len(x))
-    speed_map: np.ndarray  # (k + 1, n, len(x))
-    cost_hessian: np.ndarray
-    cost_linear: np.ndarray
-    cost_constant: float
-    limit_matrix: np.ndarray
-    limit_lower: np.ndarray
-    limit_upper: np.ndarray
-    variable_lower: np.ndarray
-    variable_upper: np.ndarray
-    residual: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
-    # What the residual holds of the loaded update, for a solver that writes the residual
-    # itself from kernels.dynamics_residual: the modelled forces (m, k, 3) at the points of
-    # MpcProblem.measured + known, and the observer's torque beyond them (n), held over the
-    # window: r_y = dynamics_residual(q_y, v_y, a_y, forces[:, y]) - tau_y - torque_offset.
-    forces: np.ndarray
-    torque_offset: np.ndarray
-    tolerance: float
-    max_iterations: int
+    For a solver that writes the residual itself from ``kernels.dynamics_residual``: ``forces``
+    are the modelled forces (m, k, 3) at the points of ``problem.measured + problem.known``, and
+    ``torque_offset`` the observer's torque beyond them (n), held over the window:
+    r_y = dynamics_residual(q_y, v_y, a_y, forces[:, y]) - tau_y - torque_offset.
+    """
 
+    problem: "MpcProblem" = field(repr=False)
+    q0: np.ndarray  # the measured state (n each)
+    v0: np.ndarray
+    qd: np.ndarray  # the desired state (n each)
+    vd: np.ndarray
+    forces: np.ndarray  # (m, k, 3), MpcProblem.modelled_forces
+    forces_by_step: np.ndarray  # (k, m, 3), as the kernels read them
+    disturbance_estimate: np.ndarray | None  # the observer's estimate (n; None without one)
+    torque_offset: np.ndarray  # that estimate less the modelled pushes' J^T F now (n)
+    torque_lower: np.ndarray  # the torque box of this update (n each)
+    torque_upper: np.ndarray
+    strength_capacity: np.ndarray  # the scale of the strength surfaces (2n: c+, then c-)
+    drift: np.ndarray  # q_0 + y dt v_0, the predicted angles at a = 0, y = 0..k: (k + 1, n)
 
-@dataclass
-class SolveOutcome:
-    """One solve of the loaded problem from one guess."""
+    # ------------------------------------------------------------------ the problem's, shared
+    @property
+    def layout(self) -> ProgramLayout:
+        return self.problem.layout
 
-    success: bool
-    # The first torque of the solution clipped to the torque limits (None if not solved).
-    torque: np.ndarray | None
-    solution: np.ndarray | None  # the decision vector (None if not solved)
-    objective: float  # the optimal cost (NaN if not solved)
-    iterations: float  # the solver's iterations where it reports them (NaN otherwise)
-    solver_code: float  # the solver's own status: SNOPT's info code, IPOPT's status
-    solve_time: float  # wall-clock seconds in the solver
-    infeasible: bool  # the solver reported the constraints infeasible
-    relaxed: bool  # solved without the joint-angle limits
-    # The SQP's multipliers of the dynamics rows at the solution (k n), where its one-kernel
-    # iteration solved it (None otherwise): the next update's warm start with the solution.
-    multipliers: np.ndarray | None = None
+    @property
+    def angle_map(self) -> np.ndarray:
+        """(k + 1, n, len(x))."""
+        return self.problem.angle_map
+
+    @property
+    def speed_map(self) -> np.ndarray:
+        """(k + 1, n, len(x))."""
+        return self.problem.speed_map
+
+    @property
+    def cost_hessian(self) -> np.ndarray:
+        return self.problem.cost_hessian
+
+    @property
+    def limit_matrix(self) -> np.ndarray:
+        return self.problem.limit_matrix
+
+    @property
+    def tolerance(self) -> float:
+        return float(self.problem.settings.tolerance)
+
+    @property
+    def max_iterations(self) -> int:
+        return int(self.problem.settings.max_iterations)
+
+    # ------------------------------------------------------------------ this update's
+    @cached_property
+    def state_cost_terms(self) -> tuple[np.ndarray, float]:
+        """The linear (over the accelerations, k n) and constant terms of the angle and speed
+        cost at this update's measured and desired states:
+        sum_y (S_y a + c_y - qd)^T W1 (...) + (R_y a + v0 - vd)^T W2 (...), c_y the drift."""
+        problem = self.problem
+        n, k = problem.n, problem.k
+        S, R, W1, W2 = problem.stacked_maps
+        angle_offset = (self.drift[1:].reshape(k, n) - self.qd).ravel()
+        speed_offset = np.broadcast_to(self.v0 - self.vd, (k, n)).ravel()
+        linear = 2 * (S.T @ (W1 * angle_offset) + R.T @ (W2 * speed_offset))
+        constant = float(angle_offset @ (W1 * angle_offset) + speed_offset @ (W2 * speed_offset))
+        linear.flags.writeable = False
+        return linear, constant
+
+    @cached_property
+    def cost_linear(self) -> np.ndarray:
+        linear = np.zeros(self.problem.size)
+        linear[:len(self.state_cost_terms[0])] = self.state_cost_terms[0]
+        linear.flags.writeable = False
+        return linear
+
+    @property
+    def cost_constant(self) -> float:
+        return self.state_cost_terms[1]
+
+    @cached_property
+    def limit_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """q_lower <= q_0 + y dt v_0 + S_y a <= q_upper, y = 1..k, as bounds on S a."""
+        lower, upper = self.problem.angle_limits
+        drift = self.drift[1:].ravel()
+        lower, upper = lower - drift, upper - drift
+        lower.flags.writeable = upper.flags.writeable = False
+        return lower, upper
+
+    @property
+    def limit_lower(self) -> np.ndarray:
+        return self.limit_bounds[0]
+
+    @property
+    def limit_upper(self) -> np.ndarray:
+        return self.limit_bounds[1]
+
+    @cached_property
+    def variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The bounds on the whole decision vector: this update's torque box on every torque,
+        none on the accelerations."""
+        size = self.problem.size
+        lower, upper = np.full(size, -np.inf), np.full(size, np.inf)
+        for indices in self.layout.tau:
+            lower[indices], upper[indices] = self.torque_lower, self.torque_upper
+        lower.flags.writeable = upper.flags.writeable = False
+        return lower, upper
+
+    @property
+    def variable_lower(self) -> np.ndarray:
+        return self.variable_bounds[0]
+
+    @property
+    def variable_upper(self) -> np.ndarray:
+        return self.variable_bounds[1]
+
+    # ------------------------------------------------------------------ functions of x
+    def residual(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """The dynamics residual (k n,) at the decision vector ``x`` and its exact Jacobian
+        (k n, len(x)), from one kernel call."""
+        return self.problem.residual_at(self, np.asarray(x, dtype=float), True)
+
+    def kernel_rows(self, x) -> np.ndarray:
+        """The kernel's rows ``[q_y, v_y, a_y, F_y]``, y = 0..k-1 (k, width), of ``x``."""
+        return self.problem.kernel_rows(self, x)
+
+    def curvature(self, x, multipliers) -> np.ndarray:
+        """The Hessian of ``multipliers^T r`` at ``x`` (:meth:`MpcProblem.curvature_at`)."""
+        return self.problem.curvature_at(self, x, multipliers)
+
+    def consistent(self, x) -> np.ndarray:
+        """The decision vector with ``x``'s torques whose accelerations satisfy the dynamics
+        (:meth:`MpcProblem.consistent_at`)."""
+        return self.problem.consistent_at(self, x)
+
+    def strength_rows(self, x, jacobian_wanted: bool = True):
+        """The strength rows at ``x`` and their Jacobian (None unless ``jacobian_wanted``):
+        ``tau_y - c+ U(q_y, v_y)`` then ``c- L(q_y, v_y) - tau_y``, each <= 0
+        (:meth:`MpcProblem.strength_rows_at`)."""
+        return self.problem.strength_rows_at(self, np.asarray(x, dtype=float), jacobian_wanted)
+
+    def predicted_states(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """The predicted joint angles and speeds (k + 1, n) each, steps 0..k, of ``x``."""
+        return self.problem.predicted_states(x, self.q0, self.v0)
+
+    # ------------------------------------------------------------------ guesses
+    def gravity_torque(self) -> np.ndarray:
+        """The torque that holds the model still at the measured posture, within the limits."""
+        model = self.problem.model
+        return np.clip(dynamics.gravity(model, self.q0), model.tau_lower, model.tau_upper)
+
+    def rollout_guess(self, torque) -> np.ndarray:
+        """An initial guess: the model's own accelerations along its Taylor rollout under a held
+        ``torque`` from the measured state, a joint that would cross a limit being stopped there
+        (its acceleration set to undo its speed). Unstopped, 1 N m held on the 0.1 kg hand over
+        10 steps reaches ~1e86 rad and the first solve fails."""
+        return self.problem.rollout_guess(torque, self.q0, self.v0, self.forces)
 
 
 class MpcProblem:
-    """The condensed problem for one arm, built once; loaded and solved at every update.
+    """The condensed problem for one arm, built once; described at every update
+    (:meth:`describe`) and never changed by one.
 
     ``model`` is the controller's arm, ``settings`` (validated here) its window, weights, torque
     mode, solver and tolerance, ``measured`` and ``known`` the disturbances its model holds.
-    ``solver`` may be any object with ``Solve(prog, initial_guess, options)``, to inject faults
-    in tests; by default SNOPT, IPOPT or the SQP of ``limb_mpc.systems.sqp`` (the cost's exact
-    Hessian plus the residual's :meth:`curvature`, a QP in the torques alone; docs/formulation.md,
-    "The SQP path") as ``settings.solver`` says. ``residual_evaluator`` is
-    the model's residual kernel for the measured then known disturbances (``build_diagram``
-    compiles it with ``kernels.compile_for``); without one, it is had from
-    ``kernels.residual_evaluator``. ``joint_stops`` are the body's joint stops as the model
-    knows them (systems.joint_stops; None: none): their passive moment enters the residual at
-    every predicted step with its exact derivatives, and the rollout guesses.
-    :meth:`set_torque_limits` replaces the torque box of an update (today's strength of tiring
-    muscles). With ``strength`` (systems.strength) every predicted torque is bounded by the
-    surfaces at its predicted state too, ``c- L(q_y, v_y) <= tau_y <= c+ U(q_y, v_y)``
-    (``strength_constraint``, exact gradients through the Taylor maps), with the capacities
-    ``c`` of :meth:`set_strength_capacity` (1 by default). ``condensed_kernel`` False keeps
-    the SQP on its generic iteration where the whole iteration could be one kernel
-    (:meth:`_condensed_kernel`; benchmarks and tests compare the two).
+    ``residual_evaluator`` is the model's residual kernel for the measured then known
+    disturbances (``build_diagram`` compiles it with ``kernels.compile_for``); without one, it
+    is had from ``kernels.residual_evaluator``. ``joint_stops`` are the body's joint stops as the
+    model knows them (systems.joint_stops; None: none): their passive moment enters the residual
+    at every predicted step with its exact derivatives, and the rollout guesses. With
+    ``strength`` (systems.strength) every predicted torque is bounded by the surfaces at its
+    predicted state too, ``c- L(q_y, v_y) <= tau_y <= c+ U(q_y, v_y)`` (:meth:`strength_rows_at`,
+    exact gradients through the Taylor maps), with the capacities ``c`` of the update.
 
-    The Drake program (``prog``) has the decision variables of :class:`ProgramLayout`
-    (``layout``); its one linear constraint is the joint-angle limits, whose bounds follow the
-    measured state; ``dynamics_constraint`` is the binding of the dynamics residual; the costs
-    are the angle-and-speed quadratic and the torque penalty.
+    With ``settings.solver`` ``"sqp"`` the problem holds the SQP's curvature kernel
+    (``curvature_evaluator``, None where the residual is not compiled) and, where it applies,
+    the kernel of one whole SQP iteration (``condensed_kernel``, :meth:`_condensed_kernel`);
+    both are compiled functions of the formulation, their call buffers the only thing a solve
+    writes in them.
     """
 
     def __init__(self, model: ArmParameters, settings: MpcSettings | None = None,
                  measured: Sequence[Disturbance] = (), known: Sequence[Disturbance] = (),
-                 solver=None, residual_evaluator: kernels.ResidualEvaluator | None = None,
-                 joint_stops: JointStops | None = None, strength: Strength | None = None,
-                 condensed_kernel: bool = True):
+                 residual_evaluator: kernels.ResidualEvaluator | None = None,
+                 joint_stops: JointStops | None = None, strength: Strength | None = None):
         settings = settings or MpcSettings()
         self.model, self.settings = model, settings
         self.joint_stops = joint_stops
@@ -189,130 +303,68 @@ class MpcProblem:
         self.n = n
         self.k = int(settings.window_steps)
         self.dt = float(settings.dt)
-        self._w1 = settings.per_joint("w1", n)
-        self._w2 = settings.per_joint("w2", n)
-        self._w3 = settings.per_joint("w3", n)
-        self._given_residual_evaluator = residual_evaluator
-        self._build_program()
-        own_solver = solver is None
-        if solver is None:
-            solver = (SnoptSolver() if settings.solver == "snopt"
-                      else IpoptSolver() if settings.solver == "ipopt"
-                      else sqp.ProgramSolver(self.prog, self.residual, curvature=self.curvature,
-                                             dependent=np.concatenate(self.layout.a),
-                                             tolerance=settings.tolerance,
-                                             max_iterations=settings.max_iterations,
-                                             consistent=self.consistent))
-        self._solver = solver
-        self.solver_options = self._solver_options()
-        # The SQP's verdict that the limits are infeasible is the linearisation's at its guess
-        # (systems.sqp), SNOPT's and IPOPT's their own infeasibility phases': the retry policy
-        # (systems.mpc_policy) hears the SQP out from a second guess before relaxing.
-        self.infeasible_whatever_the_guess = settings.solver != "sqp"
-        self._condensed = self._condensed_kernel() if own_solver and condensed_kernel else None
-        # The multipliers of the solve in progress (the kernel's iteration gives them), and the
-        # shifted guess made with multipliers shifted alike (:meth:`shifted_guess`): both live
-        # for one update only, the caller (the controller's Context) keeps them between.
-        self._solved_multipliers: np.ndarray | None = None
-        self._warm: tuple[np.ndarray, np.ndarray] | None = None
+        self.w1 = _frozen(settings.per_joint("w1", n))
+        self.w2 = _frozen(settings.per_joint("w2", n))
+        self.w3 = _frozen(settings.per_joint("w3", n))
+        self._build_formulation(residual_evaluator)
+        self.condensed_kernel = self._condensed_kernel()
 
-    # ----------------------------------------------------------------------------- program
-    def _build_program(self) -> None:
-        """The program over ``[a_0 .. a_{k-1}, tau]``, built once.
+    # ----------------------------------------------------------------------------- formulation
+    def _build_formulation(self, given_evaluator) -> None:
+        """The decision vector ``[a_0 .. a_{k-1}, tau]`` and what every update shares.
 
         The Taylor steps (eq 3.8) are linear, so the predicted states are linear maps of the
         measured state and the accelerations, q_y = q_0 + y dt v_0 + S_y a and
         v_y = v_0 + R_y a (``_taylor_maps``), and are substituted rather than kept as variables:
         the joint limits become linear inequalities on a, the angle and speed costs one quadratic
-        cost in a, and only the dynamics remain nonlinear (``_add_dynamics_constraint``). The
-        measured state, the modelled forces and the desired state change the bounds, the cost's
-        coefficients and the residual's parameters at each update; the structure never changes.
+        in a, and only the dynamics remain nonlinear (:meth:`residual_at`). The measured state,
+        the modelled forces and the desired state change the bounds, the cost's linear terms and
+        the residual's parameters at each update (:class:`ProblemDescription`); the rest is here.
         """
         n, k, model = self.n, self.k, self.model
-        prog = MathematicalProgram()
-        a = [prog.NewContinuousVariables(n, f"a{y}") for y in range(k)]
         tau_count = 1 if self.settings.torque_mode == "constant" else k
-        tau = [prog.NewContinuousVariables(n, f"tau{y}") for y in range(tau_count)]
-        where = prog.FindDecisionVariableIndices
-        self.layout = ProgramLayout([np.array(where(x)) for x in a],
-                                    [np.array(where(x)) for x in tau])
-        accelerations = np.concatenate(a)
-        self._angle_map, self._speed_map = _taylor_maps(n, k, self.dt)
-        # The loaded update: measured q_0, v_0, the modelled forces (m, k, 3) and the observer's
-        # external torque beyond them.
-        self.q0, self.v0 = np.zeros(n), np.zeros(n)
-        self._estimate = np.zeros(n)
-        modelled = self.measured + self.known
-        self.forces = np.zeros((len(modelled), k, 3))
-        self._forces = np.zeros((k, len(modelled), 3))  # by step, as the residual reads them
-        self._state_linear, self._state_constant = np.zeros(k * n), 0.0
-        # y dt for y = 0..k, and the joint limits of every predicted step y = 1..k: what each
-        # load's drift q_0 + y dt v_0 and limit bounds are made of.
-        self._step_times = self.dt * np.arange(k + 1)[:, None]
-        self._drift = np.zeros(k * n)  # q_y at a = 0, y = 1..k
-        self._angle_limits = np.tile(model.q_lower, k), np.tile(model.q_upper, k)
-
-        # q_lower <= q_y <= q_upper for y = 1..k, bounds shifted by q_0 + y dt v_0 each update.
-        self._limit_matrix = np.vstack(self._angle_map[1:])
-        self._limits = prog.AddLinearConstraint(
-            self._limit_matrix, np.full(k * n, -np.inf), np.full(k * n, np.inf), accelerations)
-        self._add_dynamics_constraint(prog, accelerations, tau, modelled)
-        self._torque_bounds = [prog.AddBoundingBoxConstraint(model.tau_lower, model.tau_upper,
-                                                             torque) for torque in tau]
-        self._torque_box = (np.array(model.tau_lower, float), np.array(model.tau_upper, float))
-        self._qd, self._vd = np.zeros(n), np.zeros(n)
-        self.strength_constraint = (self._add_strength_constraint(prog, accelerations, tau)
-                                    if self.strength is not None else None)
+        size = k * n + tau_count * n
+        self.size = size
+        self.layout = ProgramLayout(
+            tuple(np.arange(y * n, (y + 1) * n) for y in range(k)),
+            tuple(np.arange(k * n + y * n, k * n + (y + 1) * n) for y in range(tau_count)))
+        angle_map, speed_map = _taylor_maps(n, k, self.dt)  # over the accelerations alone
+        self._angle_map, self._speed_map = _frozen(angle_map), _frozen(speed_map)
+        padded = np.zeros((2, k + 1, n, size))
+        padded[0, :, :, :k * n], padded[1, :, :, :k * n] = angle_map, speed_map
+        self.angle_map, self.speed_map = _frozen(padded[0]), _frozen(padded[1])
+        self.step_times = _frozen(self.dt * np.arange(k + 1)[:, None])
+        # q_lower <= q_y <= q_upper for y = 1..k, as bounds on S a shifted by each update's drift.
+        self.angle_limits = (_frozen(np.tile(model.q_lower, k)),
+                             _frozen(np.tile(model.q_upper, k)))
+        self.limit_rows = _frozen(np.vstack(angle_map[1:]))  # (k n, k n): on the accelerations
+        self.limit_matrix = _frozen(self.angle_map[1:].reshape(k * n, size))
 
         # sum_y W1 |qd - q_y|^2 + W2 |vd - v_y|^2 as one quadratic in a: its Hessian is fixed,
-        # its linear and constant terms follow the measured and desired states.
-        S, R = np.vstack(self._angle_map[1:]), np.vstack(self._speed_map[1:])
-        W1, W2 = np.tile(self._w1, k), np.tile(self._w2, k)
-        self._stacked_maps = S, R, W1, W2  # each load's linear cost term uses them
-        self._state_cost_hessian = 2 * (S.T @ (W1[:, None] * S) + R.T @ (W2[:, None] * R))
-        self._state_cost = prog.AddQuadraticCost(self._state_cost_hessian, np.zeros(k * n), 0.0,
-                                                 accelerations, is_convex=True)
+        # its linear and constant terms follow the measured and desired states. Held symmetric
+        # to the bit ((Q + Q^T) / 2, as a Drake QuadraticCost holds it), so that every solver
+        # reads the same numbers.
+        S, R = np.vstack(angle_map[1:]), np.vstack(speed_map[1:])
+        W1, W2 = np.tile(self.w1, k), np.tile(self.w2, k)
+        self.stacked_maps = tuple(_frozen(m) for m in (S, R, W1, W2))
+        hessian = 2 * (S.T @ (W1[:, None] * S) + R.T @ (W2[:, None] * R))
+        self.state_cost_hessian = _frozen((hessian + hessian.T) / 2)
         # The torque applied over step y-1 is penalised at every y = 1..k (in constant mode the
-        # one torque k times, as in the thesis's sum).
-        self._torque_weight = np.diag(self._w3) * (k if tau_count == 1 else 1)
-        for torque in tau:
-            prog.AddQuadraticErrorCost(self._torque_weight, np.zeros(n), torque)
-        # Conditioning: the solvers work on a / (2 / dt), so that the accelerations of a reach
-        # (tens of rad/s^2 at dt = 0.05 s) are of order one like the torques. Unscaled, the
-        # thesis cases' closed loops at the 1e-6 tolerance are up to 8e-5 rad away from the
-        # same loops solved to 1e-10, and the resting arm's limit cycle 6e-4 rad wide; scaled,
-        # within 4e-5 rad, and 1.3e-5 rad.
-        for variable in accelerations:
-            prog.SetVariableScaling(variable, 2.0 / self.dt)
-        if tau_count > 1:
-            # One torque per step: SNOPT needs 138 evaluations a solve on the thesis arm at
-            # k = 10 with the torques unscaled, 73 with them seen as tau / 10 (3, 30 and 100
-            # do less well); the one held torque of constant mode is not helped.
-            for torque in tau:
-                for variable in torque:
-                    prog.SetVariableScaling(variable, 10.0)
-        self._prog, self._size = prog, prog.num_vars()
-        self._program_stale = False
-        self._condensed = None
+        # one torque k times, as in the thesis's sum): tau^T Q tau, Q this weight.
+        self.torque_weight = _frozen(np.diag(self.w3) * (k if tau_count == 1 else 1))
+        cost_hessian = np.zeros((size, size))
+        cost_hessian[:k * n, :k * n] = self.state_cost_hessian
+        for indices in self.layout.tau:
+            # tau^T Q tau is 1/2 tau^T (2 Q) tau.
+            cost_hessian[np.ix_(indices, indices)] = 2 * self.torque_weight
+        self.cost_hessian = _frozen(cost_hessian)
 
-    @property
-    def prog(self) -> MathematicalProgram:
-        """The Drake program, holding the last :meth:`load`'s data."""
-        if self._program_stale:
-            self._write_program()
-        return self._prog
-
-    def _add_dynamics_constraint(self, prog, accelerations, tau, modelled) -> None:
-        """``M(q_y) a_y + h(q_y, v_y) - sum_p J_p^T F_p,y - tau_y = 0`` for every step y as one
-        constraint binding over ``[a, tau]`` (:meth:`residual`), evaluated by ``systems.kernels``
-        (compiled where a C compiler is found) with its exact Jacobian. One binding keeps the
-        solver's crossings into Python to one per evaluation.
-        """
-        n, k = self.n, self.k
+        # The dynamics residual's kernel and what chains its derivatives through the maps.
+        modelled = self.measured + self.known
         links = tuple(d.link for d in modelled)
-        points = tuple(tuple(float(x) for x in d.local_point(self.model)) for d in modelled)
-        evaluator = self._given_residual_evaluator or kernels.residual_evaluator(
-            self.model, links, points, backend=self.settings.residual_evaluator)
+        points = tuple(tuple(float(x) for x in d.local_point(model)) for d in modelled)
+        evaluator = given_evaluator or kernels.residual_evaluator(
+            model, links, points, backend=self.settings.residual_evaluator)
         if (evaluator.links, evaluator.points) != (links, points):
             raise ValueError(f"residual_evaluator: must model the forces at {list(points)} of "
                              f"links {list(links)}, got {list(evaluator.points)} of links "
@@ -323,111 +375,123 @@ class MpcProblem:
         # 2 n + 1 rows of the Jacobian (on the 7-joint arm at k = 5, 0.13 ms for 0.54 ms).
         self.curvature_evaluator = None
         if self.settings.solver == "sqp" and evaluator.backend == "compiled":
-            curvature = kernels.ResidualCurvatureEvaluator(self.model, links, points)
+            curvature = kernels.ResidualCurvatureEvaluator(model, links, points)
             self.curvature_evaluator = curvature if curvature.backend == "compiled" else None
-        variables = np.concatenate([accelerations, *tau])
-        size = len(variables)
-        self._tau_of_step = np.array([min(y, len(tau) - 1) for y in range(k)])
+        self.tau_of_step = np.array([min(y, tau_count - 1) for y in range(k)])
+        self.tau_of_step.flags.writeable = False
         # Per-step coefficients of the maps: S_y = kron(angle_weights[y], I), likewise R_y.
-        self._angle_weights = self._angle_map[:k, :, ::n][:, 0, :]  # (k, k)
-        self._speed_weights = self._speed_map[:k, :, ::n][:, 0, :]
-        self._jacobian_template = np.zeros((k * n, size))
-        tau_columns = (k * n + n * self._tau_of_step[:, None] + np.arange(n)[None, :]).ravel()
-        self._jacobian_template[np.arange(k * n), tau_columns] = -1.0
-        self._steps = np.zeros((k, self.residual_evaluator.width))
-        # What the kernel's rows hold of the loaded update alone (load writes it): the drift
-        # q_0 + y dt v_0 of the angles; the forces' columns of _steps are written there too.
-        self._angle_drift = np.zeros((k, n))
-        identity = np.eye(size)
+        self._angle_weights = _frozen(angle_map[:k, :, ::n][:, 0, :])  # (k, k)
+        self._speed_weights = _frozen(speed_map[:k, :, ::n][:, 0, :])
+        self.tau_columns = (k * n + n * self.tau_of_step[:, None] + np.arange(n)[None, :]).ravel()
+        self.tau_columns.flags.writeable = False
+        jacobian_template = np.zeros((k * n, size))
+        jacobian_template[np.arange(k * n), self.tau_columns] = -1.0
+        self._jacobian_template = _frozen(jacobian_template)
+        # d z_y / d a = kron(c_y, I) for the rows c_y = s_y, r_y, e_y of z_y = [q_y, v_y, a_y]:
+        # (k, 3 n, k n), the chain of the curvature through the maps.
+        coefficients = np.zeros((k, 3, k))
+        coefficients[:, 0] = angle_map[:k, 0, ::n]
+        coefficients[:, 1] = speed_map[:k, 0, ::n]
+        coefficients[:, 2] = np.eye(k)
+        self._curvature_maps = _frozen(np.einsum("ycj,ab->ycajb", coefficients,
+                                                 np.eye(n)).reshape(k, 3 * n, k * n))
+        if self.strength is not None:
+            template = np.zeros((2 * k * n, size))
+            rows = np.arange(k * n)
+            template[rows, self.tau_columns] = 1.0
+            template[k * n + rows, self.tau_columns] = -1.0
+            self._strength_template = _frozen(template)
 
-        def constraint(x):
-            if x.dtype != object:
-                return self._residual(x, False)[0]
-            values, gradient = ExtractValue(x).ravel(), ExtractGradient(x)
-            r, jacobian = self._residual(values, True)
-            # The solvers seed the binding's variables with the identity: skip that product.
-            if gradient.shape != identity.shape or not np.array_equal(gradient, identity):
-                jacobian = jacobian @ gradient
-            return InitializeAutoDiff(r, jacobian).ravel()
+    def _condensed_kernel(self) -> condensed_step.CondensedStepEvaluator | None:
+        """The SQP iteration as one kernel (systems.condensed_step) where it applies: the SQP
+        with one torque over the window, no strength surfaces, a compiled residual and at most
+        :data:`CONDENSED_KERNEL_MAX_ACCELERATIONS` accelerations; else None."""
+        settings, residual = self.settings, self.residual_evaluator
+        if (settings.solver != "sqp" or settings.torque_mode != "constant"
+                or self.strength is not None or residual.backend != "compiled"
+                or self.k * self.n > CONDENSED_KERNEL_MAX_ACCELERATIONS):
+            return None
+        kernel = condensed_step.CondensedStepEvaluator(self.model, self.k, residual.links,
+                                                       residual.points)
+        if kernel.backend != "compiled":
+            return None
+        kernel.set_parameters(self.dt, self.w1, self.w2, self.w3)
+        return kernel
 
-        binding = prog.AddConstraint(constraint, np.zeros(k * n), np.zeros(k * n), variables,
-                                     description="dynamics_residual")
-        pattern = [(y * n + i, j * n + c) for y in range(k) for i in range(n)
-                   for j in range(y + 1) for c in range(n)]
-        pattern += [(row, int(column)) for row, column in enumerate(tau_columns)]
-        binding.evaluator().SetGradientSparsityPattern(pattern)
-        self.dynamics_constraint = binding
+    # ----------------------------------------------------------------------------- an update
+    def modelled_forces(self, t: float, measured_values=()) -> np.ndarray:
+        """(num modelled points, k, 3): what the model assumes of each disturbance per step of
+        the window starting at ``t``; ``measured_values`` (3 per measured disturbance) are the
+        measured ones' current force vectors."""
+        k, dt = self.k, self.dt
+        result = np.zeros((len(self.measured) + len(self.known), k, 3))
+        if self.measured:
+            result[:len(self.measured)] = np.asarray(measured_values).reshape(-1, 1, 3)
+        mean = self.settings.known_force_sampling == "mean"
+        for p, disturbance in enumerate(self.known, start=len(self.measured)):
+            for y in range(k):
+                t0 = t + y * dt
+                result[p, y] = (mean_force_vector(disturbance, t0, t0 + dt) if mean
+                                else force_vector(disturbance, t0))
+        return result
 
-    def _add_strength_constraint(self, prog, accelerations, tau):
-        """``tau_y - c+ U(q_y, v_y) <= 0`` and ``c- L(q_y, v_y) - tau_y <= 0`` for every step
-        y, one binding over ``[a, tau]``; the Jacobian is chained through the Taylor maps as the
-        residual's is."""
-        n, k = self.n, self.k
-        self._capacity = np.ones(2 * n)
-        variables = np.concatenate([accelerations, *tau])
-        size = len(variables)
-        identity = np.eye(size)
-        tau_columns = (k * n + n * self._tau_of_step[:, None] + np.arange(n)[None, :]).ravel()
-        rows = np.arange(k * n)
-        template = np.zeros((2 * k * n, size))
-        template[rows, tau_columns] = 1.0
-        template[k * n + rows, tau_columns] = -1.0
+    def describe(self, q0, v0, qd, vd, forces, disturbance_estimate=None, torque_lower=None,
+                 torque_upper=None, strength_capacity=None) -> ProblemDescription:
+        """One update: the measured state ``q0``, ``v0``, the desired state ``qd``, ``vd``, the
+        modelled forces (m, k, 3, see :meth:`modelled_forces`), the observer's estimate of the
+        external joint torque (n, or None without an observer), the torque box of this update
+        (n each; by default the model's, tiring muscles narrow it) and the capacities that scale
+        the strength surfaces (2n: positive-torque pools, then negative; by default 1).
 
-        def evaluate(values, jacobian_wanted):
-            a = values[:k * n]
-            q = self.q0 + self.dt * np.arange(k)[:, None] * self.v0 + self._angle_map[:k] @ a
-            v = self.v0 + self._speed_map[:k] @ a
-            lower, dl_dq, dl_dv, upper, du_dq, du_dv = self.strength.limits_derivatives(q, v)
-            torque = values[k * n:].reshape(-1, n)[self._tau_of_step]
-            low, high = self._capacity[n:], self._capacity[:n]
-            g = np.concatenate([(torque - high * upper).ravel(),
-                                (low * lower - torque).ravel()])
-            if not jacobian_wanted:
-                return g, None
-            jacobian = template.copy()
-            for block, d_q, d_v, scale in ((0, du_dq, du_dv, -high), (1, dl_dq, dl_dv, low)):
-                # d g_y,i / d a_j,c = scale_i (dX/dq_i S_yj + dX/dv_i R_yj) for c = i.
-                chained = (self._angle_weights[:, None, :] * (scale * d_q)[:, :, None]
-                           + self._speed_weights[:, None, :] * (scale * d_v)[:, :, None])
-                dense = np.zeros((k, n, k, n))
-                joints = np.arange(n)
-                dense[:, joints, :, joints] = chained.transpose(1, 0, 2)
-                jacobian[block * k * n:(block + 1) * k * n, :k * n] = dense.reshape(k * n, k * n)
-            return g, jacobian
+        The model holds the estimate over the window less what it already holds of the pushes
+        now (their J^T F at the measured posture, the first step's forces), so that a measured
+        or known push is not counted twice."""
+        n, k, model = self.n, self.k, self.model
+        state = np.zeros((4, n))
+        state[0], state[1], state[2], state[3] = q0, v0, qd, vd
+        q0, v0, qd, vd = (_frozen(row) for row in state)
+        modelled = self.measured + self.known
+        held = np.zeros((len(modelled), k, 3))
+        held[:] = forces
+        if disturbance_estimate is None:
+            estimate, offset = None, np.zeros(n)
+        else:
+            estimate = _frozen(np.asarray(disturbance_estimate, dtype=float))
+            offset = estimate
+            if modelled:
+                now = [dynamics.PointForce(d.link, d.local_point(model), held[p, 0])
+                       for p, d in enumerate(modelled)]
+                offset = offset - dynamics.generalized_force(model, q0, now)
+        box = np.zeros((2, n))
+        box[0] = model.tau_lower if torque_lower is None else torque_lower
+        box[1] = model.tau_upper if torque_upper is None else torque_upper
+        capacity = np.ones(2 * n)
+        if strength_capacity is not None:
+            capacity[:] = strength_capacity
+        return ProblemDescription(
+            self, q0, v0, qd, vd, _frozen(held), _frozen(held.transpose(1, 0, 2)), estimate,
+            _frozen(offset), _frozen(box[0]), _frozen(box[1]), _frozen(capacity),
+            _frozen(q0 + self.step_times * v0))
 
-        def constraint(x):
-            if x.dtype != object:
-                return evaluate(x, False)[0]
-            values, gradient = ExtractValue(x).ravel(), ExtractGradient(x)
-            g, jacobian = evaluate(values, True)
-            if gradient.shape != identity.shape or not np.array_equal(gradient, identity):
-                jacobian = jacobian @ gradient
-            return InitializeAutoDiff(g, jacobian).ravel()
-
-        return prog.AddConstraint(constraint, np.full(2 * k * n, -np.inf),
-                                  np.zeros(2 * k * n), variables, description="strength")
-
-    def set_strength_capacity(self, capacity) -> None:
-        """The residual capacity (2n: positive-torque pools, then negative) that scales the
-        strength surfaces from now on."""
-        self._capacity = np.asarray(capacity, float).copy()
-
-    def kernel_rows(self, values) -> np.ndarray:
+    # ----------------------------------------------------------------------------- functions
+    def kernel_rows(self, update: ProblemDescription, values) -> np.ndarray:
         """The kernel's rows ``[q_y, v_y, a_y, F_y]``, y = 0..k-1 (k, width), of a decision
-        vector at the loaded update (a buffer reused by the next call)."""
-        n, k, steps = self.n, self.k, self._steps
+        vector at ``update``."""
+        n, k = self.n, self.k
+        steps = np.empty((k, self.residual_evaluator.width))
         a = values[:k * n]
-        steps[:, :n] = self._angle_drift + (self._angle_map[:k] @ a)
-        steps[:, n:2 * n] = self.v0 + self._speed_map[:k] @ a
+        steps[:, :n] = update.drift[:k] + (self._angle_map[:k] @ a)
+        steps[:, n:2 * n] = update.v0 + self._speed_map[:k] @ a
         steps[:, 2 * n:3 * n] = a.reshape(k, n)
+        steps[:, 3 * n:] = update.forces_by_step.reshape(k, -1)
         return steps
 
-    def _residual(self, values, jacobian_wanted):
+    def residual_at(self, update: ProblemDescription, values, jacobian_wanted: bool):
         """The residual at every step from one kernel call, its Jacobian chained through the
         Taylor maps: block (y, j) is dr_y/dq S_yj + dr_y/dv R_yj, plus dr_y/da on the diagonal,
         so it is block lower triangular."""
         n, k = self.n, self.k
-        steps = self.kernel_rows(values)
+        steps = self.kernel_rows(update, values)
         r, blocks = self.residual_evaluator.evaluate(steps)
         stops = self.joint_stops
         if stops is not None and not stops.inside(steps[:, :n]):
@@ -438,7 +502,7 @@ class MpcProblem:
             r, blocks = r - moment, blocks.copy()
             blocks[:, joints, joints] -= by_angle
             blocks[:, joints, n + joints] -= by_speed
-        r = (r - values[k * n:].reshape(-1, n)[self._tau_of_step] - self._estimate).ravel()
+        r = (r - values[k * n:].reshape(-1, n)[self.tau_of_step] - update.torque_offset).ravel()
         if not jacobian_wanted:
             return r, None
         by_angle, by_speed = blocks[:, :, :n], blocks[:, :, n:2 * n]
@@ -450,26 +514,21 @@ class MpcProblem:
         jacobian[:, :k * n] = chained.reshape(k * n, k * n)
         return r, jacobian
 
-    def consistent(self, x) -> np.ndarray:
+    def consistent_at(self, update: ProblemDescription, x) -> np.ndarray:
         """The decision vector with ``x``'s torques whose accelerations satisfy the dynamics at
-        the loaded update: the model's rollout of those torques from the measured state, step
-        by step (r_y is linear in a_y once the earlier steps fix q_y and v_y, so one solve with
-        its block dr_y/da_y = M(q_y) zeroes it to round-off), k residual evaluations."""
+        ``update``: the model's rollout of those torques from the measured state, step by step
+        (r_y is linear in a_y once the earlier steps fix q_y and v_y, so one solve with its block
+        dr_y/da_y = M(q_y) zeroes it to round-off), k residual evaluations."""
         x = np.array(x, dtype=float)
         n = self.n
         for y in range(self.k):
-            r, jacobian = self._residual(x, True)
+            r, jacobian = self.residual_at(update, x, True)
             rows = slice(y * n, (y + 1) * n)
             x[rows] -= np.linalg.solve(jacobian[rows, rows], r[rows])
         return x
 
-    def residual(self, x) -> tuple[np.ndarray, np.ndarray]:
-        """The dynamics residual (k n,) at the decision vector ``x`` of the loaded update and
-        its exact Jacobian (k n, len(x)), from one kernel call."""
-        return self._residual(np.asarray(x, dtype=float), True)
-
-    def curvature(self, x, multipliers) -> np.ndarray:
-        """The Hessian of ``multipliers^T r`` at the decision vector ``x`` of the loaded update,
+    def curvature_at(self, update: ProblemDescription, x, multipliers) -> np.ndarray:
+        """The Hessian of ``multipliers^T r`` at the decision vector ``x`` of ``update``,
         ``sum_y (d z_y/dx)^T [sum_i lambda_yi d^2 r_yi/dz^2] (d z_y/dx)``, for the SQP's
         exact-Hessian steps.
 
@@ -483,16 +542,8 @@ class MpcProblem:
         the maps is C^T blockdiag(W_y) C with C the maps stacked, (3 n k, k n), two products."""
         n, k = self.n, self.k
         size = len(x)
-        if not hasattr(self, "_curvature_maps"):
-            coefficients = np.zeros((k, 3, k))  # s_y, r_y, e_y
-            coefficients[:, 0] = self._angle_map[:k, 0, ::n]
-            coefficients[:, 1] = self._speed_map[:k, 0, ::n]
-            coefficients[:, 2] = np.eye(k)
-            # d z_y / d a = kron(c_y, I) for the rows c_y = s_y, r_y, e_y: (k, 3 n, k n).
-            self._curvature_maps = np.einsum("ycj,ab->ycajb", coefficients,
-                                             np.eye(n)).reshape(k, 3 * n, k * n)
         maps = self._curvature_maps
-        rows = self.kernel_rows(np.asarray(x, dtype=float))
+        rows = self.kernel_rows(update, np.asarray(x, dtype=float))
         weights = np.asarray(multipliers).reshape(k, n)
         hessian = (self._curvature_by_differences(rows, weights)
                    if self.curvature_evaluator is None
@@ -519,9 +570,7 @@ class MpcProblem:
         relative error of ~1e-6, ample for a step), the a-q and a-v blocks their transposes."""
         n, k = self.n, self.k
         width = 3 * n
-        if not hasattr(self, "_curvature_batch"):
-            self._curvature_batch = np.zeros((k * (2 * n + 1), self.residual_evaluator.width))
-        batch = self._curvature_batch
+        batch = np.zeros((k * (2 * n + 1), self.residual_evaluator.width))
         perturbed = np.arange(2 * n)
         step = 1e-6 * np.maximum(1.0, np.abs(rows[:, :2 * n]))  # (k, 2n)
         batch[:k] = rows
@@ -541,235 +590,41 @@ class MpcProblem:
                                             + hessian[:, :2 * n, :2 * n].transpose(0, 2, 1))
         return hessian  # the a-a block stays zero: r_y is linear in a_y
 
-    def _solver_options(self) -> SolverOptions:
-        options = SolverOptions()
-        tol, cap = self.settings.tolerance, int(self.settings.max_iterations)
-        snopt, ipopt = SnoptSolver().solver_id(), IpoptSolver().solver_id()
-        options.SetOption(snopt, "Major optimality tolerance", tol)
-        options.SetOption(snopt, "Major feasibility tolerance", tol)
-        options.SetOption(snopt, "Major iterations limit", cap)
-        # The gradients are exact (tested against finite differences): skip SNOPT's check of
-        # them, which costs an evaluation per solve.
-        options.SetOption(snopt, "Verify level", -1)
-        options.SetOption(ipopt, "tol", tol)
-        options.SetOption(ipopt, "constr_viol_tol", tol)
-        options.SetOption(ipopt, "max_iter", cap)
-        options.SetOption(ipopt, "print_level", 0)
-        return options
-
-    # ----------------------------------------------------------------------------- an update
-    def modelled_forces(self, t: float, measured_values=()) -> np.ndarray:
-        """(num modelled points, k, 3): what the model assumes of each disturbance per step of
-        the window starting at ``t``; ``measured_values`` (3 per measured disturbance) are the
-        measured ones' current force vectors."""
-        k, dt = self.k, self.dt
-        result = np.zeros((len(self.measured) + len(self.known), k, 3))
-        if self.measured:
-            result[:len(self.measured)] = np.asarray(measured_values).reshape(-1, 1, 3)
-        mean = self.settings.known_force_sampling == "mean"
-        for p, disturbance in enumerate(self.known, start=len(self.measured)):
-            for y in range(k):
-                t0 = t + y * dt
-                result[p, y] = (mean_force_vector(disturbance, t0, t0 + dt) if mean
-                                else force_vector(disturbance, t0))
-        return result
-
-    def load(self, q0, v0, qd, vd, forces, disturbance_estimate=None) -> None:
-        """Load one update: the measured state ``q0``, ``v0``, the desired state ``qd``, ``vd``,
-        the modelled forces (m, k, 3, see :meth:`modelled_forces`) and the observer's estimate
-        of the external joint torque (n), or None without an observer. The model holds the
-        estimate over the window less what it already holds of the pushes now (their J^T F at
-        the measured posture, the first step's forces), so that a measured or known push is not
-        counted twice."""
+    def strength_rows_at(self, update: ProblemDescription, values, jacobian_wanted: bool):
+        """``tau_y - c+ U(q_y, v_y)`` and ``c- L(q_y, v_y) - tau_y`` (each <= 0) for every step
+        y at ``update``'s capacities ``c``, and their Jacobian over ``[a, tau]`` (None unless
+        ``jacobian_wanted``), chained through the Taylor maps as the residual's is."""
         n, k = self.n, self.k
-        self.q0[:], self.v0[:] = q0, v0
-        self._qd[:], self._vd[:] = qd, vd
-        self.forces[:] = forces
-        self._forces[:] = np.asarray(forces).transpose(1, 0, 2)
-        drift = self.q0 + self._step_times * self.v0  # q_y at a = 0, y = 0..k
-        self._angle_drift[:] = drift[:k]
-        self._drift = drift[1:].ravel()
-        self._steps[:, 3 * n:] = self._forces.reshape(k, -1)
-        if disturbance_estimate is None:
-            self._estimate[:] = 0.0
-        else:
-            estimate = np.asarray(disturbance_estimate, dtype=float)
-            modelled = self.measured + self.known
-            if modelled:
-                now = [dynamics.PointForce(d.link, d.local_point(self.model), self.forces[p, 0])
-                       for p, d in enumerate(modelled)]
-                estimate = estimate - dynamics.generalized_force(self.model, self.q0, now)
-            self._estimate[:] = estimate
-        if self._condensed is None:
-            self._write_program()
-        else:  # the kernel reads the arrays above; the program is written when it is read
-            self._program_stale = True
-
-    def _write_program(self) -> None:
-        """The loaded update's limit bounds and cost coefficients into the Drake program."""
-        n, k, drift, vd = self.n, self.k, self._drift, self._vd
-        self._program_stale = False
-        self._set_limit_bounds()
-        # sum_y (S_y a + c_y - qd)^T W1 (...) + (R_y a + v0 - vd)^T W2 (...) with c_y = drift_y
-        S, R, W1, W2 = self._stacked_maps
-        angle_offset = (drift.reshape(k, n) - self._qd).ravel()
-        speed_offset = np.broadcast_to(self.v0 - vd, (k, n)).ravel()
-        linear = 2 * (S.T @ (W1 * angle_offset) + R.T @ (W2 * speed_offset))
-        constant = float(angle_offset @ (W1 * angle_offset) + speed_offset @ (W2 * speed_offset))
-        self._state_linear, self._state_constant = linear, constant
-        self._state_cost.evaluator().UpdateCoefficients(self._state_cost_hessian, linear,
-                                                        constant)
-
-    def _limit_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """q_lower <= q_0 + y dt v_0 + S_y a <= q_upper, y = 1..k, as bounds on S a."""
-        lower, upper = self._angle_limits
-        return lower - self._drift, upper - self._drift
-
-    def _set_limit_bounds(self) -> None:
-        self._limits.evaluator().set_bounds(*self._limit_bounds())
-
-    def solve(self, guess: np.ndarray, relax_limits: bool = False) -> SolveOutcome:
-        """Solve the loaded problem from ``guess`` (a decision vector); with ``relax_limits``,
-        without the joint-angle limits (the torque limits stay), which are back afterwards."""
-        start = time.perf_counter()
-        self._solved_multipliers = None
-        if self._condensed_applies():
-            result = self._solve_condensed(guess, relax_limits)
-        else:
-            result = self._solve_program(guess, relax_limits)
-        solve_time = time.perf_counter() - start
-        code = _solver_code(result)
-        # SNOPT and IPOPT do not report their iterations through Drake.
-        iterations = float(getattr(result, "iterations", math.nan))
-        solution = result.GetSolution() if result.is_success() else np.zeros(0)
-        if len(solution) == self._size and np.all(np.isfinite(solution)):
-            # np.clip's values, without its dispatch (a tenth of a fast update).
-            torque = np.minimum(np.maximum(solution[self.layout.tau[0]], self.model.tau_lower),
-                                self.model.tau_upper)
-            return SolveOutcome(True, torque, solution, result.get_optimal_cost(), iterations,
-                                code, solve_time, False, relax_limits, self._solved_multipliers)
-        return SolveOutcome(False, None, None, math.nan, iterations, code, solve_time,
-                            _infeasible(result), relax_limits)
-
-    def _solve_program(self, guess: np.ndarray, relax_limits: bool, **options):
-        """The solver on the Drake program, its angle limits lifted for the solve with
-        ``relax_limits``."""
-        prog = self.prog
-        if relax_limits:
-            self._limits.evaluator().set_bounds(np.full(self.k * self.n, -np.inf),
-                                                np.full(self.k * self.n, np.inf))
-        try:
-            return self._solver.Solve(prog, guess, self.solver_options, **options)
-        finally:
-            if relax_limits:
-                self._set_limit_bounds()
-
-    def _condensed_kernel(self) -> condensed_step.CondensedStepEvaluator | None:
-        """The SQP iteration as one kernel (systems.condensed_step) where it applies: the SQP
-        with one torque over the window, no strength surfaces, a compiled residual and at most
-        :data:`CONDENSED_KERNEL_MAX_ACCELERATIONS` accelerations; else None."""
-        settings, residual = self.settings, self.residual_evaluator
-        if (settings.solver != "sqp" or settings.torque_mode != "constant"
-                or self.strength is not None or residual.backend != "compiled"
-                or self.k * self.n > CONDENSED_KERNEL_MAX_ACCELERATIONS):
-            return None
-        kernel = condensed_step.CondensedStepEvaluator(self.model, self.k, residual.links,
-                                                       residual.points)
-        if kernel.backend != "compiled":
-            return None
-        kernel.set_parameters(self.dt, self._w1, self._w2, self._w3)
-        return kernel
-
-    def _condensed_applies(self) -> bool:
-        """Whether this solve runs the kernel's iteration: it calls DAQP directly, so another
-        QP solver set on the SQP (benchmarks compare them) runs the generic one."""
-        return self._condensed is not None and self._solver.qp.name == "daqp"
-
-    def _solve_condensed(self, guess: np.ndarray, relax_limits: bool) -> sqp.ProgramResult:
-        """``sqp.solve_condensed`` on the loaded update, the kernel's input row filled from the
-        arrays this problem holds; where it hands over (joint stops reached, a QP infeasible or
-        failed), the generic SQP continues from its iterate."""
-        kernel, n, size = self._condensed, self.n, self._size
-        row, inputs = kernel.row, kernel.inputs
-        row[inputs["q0"]], row[inputs["v0"]] = self.q0, self.v0
-        row[inputs["qd"]], row[inputs["vd"]] = self._qd, self._vd
-        row[inputs["forces"]] = self._forces.reshape(-1)
-        row[inputs["estimate"]] = self._estimate
-        if relax_limits:
-            row[inputs["lo"]], row[inputs["hi"]] = -np.inf, np.inf
-        else:
-            row[inputs["lo"]], row[inputs["hi"]] = self._limit_bounds()
-        row[inputs["lb"]], row[inputs["ub"]] = self._torque_box
-        weights = inputs["lambda"]
-        stops = self.joint_stops
-
-        def evaluate(x, multipliers):
-            if stops is not None and not stops.inside(self.kernel_rows(x)[:, :n]):
-                return None  # the stops' moment is not in the kernel: the generic SQP has it
-            row[:size] = x  # the input row starts with the decision vector
-            row[weights] = 0.0 if multipliers is None else multipliers
-            return kernel.evaluate()
-
-        warm = self._warm[1] if self._warm is not None and guess is self._warm[0] else None
-        settings = self.settings
-        outcome = sqp.solve_condensed(evaluate, guess, warm, settings.tolerance,
-                                      int(settings.max_iterations))
-        if isinstance(outcome, sqp.Handover):
-            return self._solve_program(outcome.x, relax_limits,
-                                       iterations_used=outcome.iterations)
-        result, multipliers = outcome
-        if result.success:
-            self._solved_multipliers = multipliers
-        return sqp.ProgramResult(result)
-
-    def description(self) -> ProblemDescription:
-        """The loaded problem as arrays (:class:`ProblemDescription`), the same cost, limits and
-        residual the Drake program holds."""
-        if self._program_stale:
-            self._write_program()
-        n, k, size = self.n, self.k, self._size
-        hessian = np.zeros((size, size))
-        hessian[:k * n, :k * n] = self._state_cost_hessian
-        lower, upper = np.full(size, -np.inf), np.full(size, np.inf)
-        for indices in self.layout.tau:
-            # tau^T Q tau is 1/2 tau^T (2 Q) tau.
-            hessian[np.ix_(indices, indices)] = 2 * self._torque_weight
-            lower[indices], upper[indices] = self.model.tau_lower, self.model.tau_upper
-        linear = np.zeros(size)
-        linear[:k * n] = self._state_linear
-        angle_map, speed_map = np.zeros((k + 1, n, size)), np.zeros((k + 1, n, size))
-        angle_map[:, :, :k * n] = self._angle_map
-        speed_map[:, :, :k * n] = self._speed_map
-        return ProblemDescription(self.layout, angle_map, speed_map, hessian, linear,
-                                  self._state_constant, angle_map[1:].reshape(k * n, size),
-                                  *self._limit_bounds(), lower, upper,
-                                  self.residual, self.forces.copy(), self._estimate.copy(),
-                                  float(self.settings.tolerance),
-                                  int(self.settings.max_iterations))
-
-    def gravity_torque(self) -> np.ndarray:
-        """The torque that holds the model still at the loaded posture, within the limits."""
-        return np.clip(dynamics.gravity(self.model, self.q0), self.model.tau_lower,
-                       self.model.tau_upper)
+        a = values[:k * n]
+        q = update.q0 + self.dt * np.arange(k)[:, None] * update.v0 + self._angle_map[:k] @ a
+        v = update.v0 + self._speed_map[:k] @ a
+        lower, dl_dq, dl_dv, upper, du_dq, du_dv = self.strength.limits_derivatives(q, v)
+        torque = values[k * n:].reshape(-1, n)[self.tau_of_step]
+        capacity = update.strength_capacity
+        low, high = capacity[n:], capacity[:n]
+        g = np.concatenate([(torque - high * upper).ravel(), (low * lower - torque).ravel()])
+        if not jacobian_wanted:
+            return g, None
+        jacobian = self._strength_template.copy()
+        for block, d_q, d_v, scale in ((0, du_dq, du_dv, -high), (1, dl_dq, dl_dv, low)):
+            # d g_y,i / d a_j,c = scale_i (dX/dq_i S_yj + dX/dv_i R_yj) for c = i.
+            chained = (self._angle_weights[:, None, :] * (scale * d_q)[:, :, None]
+                       + self._speed_weights[:, None, :] * (scale * d_v)[:, :, None])
+            dense = np.zeros((k, n, k, n))
+            joints = np.arange(n)
+            dense[:, joints, :, joints] = chained.transpose(1, 0, 2)
+            jacobian[block * k * n:(block + 1) * k * n, :k * n] = dense.reshape(k * n, k * n)
+        return g, jacobian
 
     # ----------------------------------------------------------------------------- guesses
-    def set_torque_limits(self, lower, upper) -> None:
-        """Bound every torque variable by ``lower <= tau <= upper`` (n each) from now on."""
-        lower, upper = np.array(lower, float), np.array(upper, float)
-        self._torque_box = (lower, upper)
-        for binding in self._torque_bounds:
-            binding.evaluator().set_bounds(lower, upper)
-
-    def rollout_guess(self, torque, q0=None, v0=None, forces=None) -> np.ndarray:
-        """An initial guess: the model's own accelerations along its Taylor rollout under a held
-        ``torque`` from the loaded state (or ``q0``, ``v0``, ``forces`` as given), a joint that
-        would cross a limit being stopped there (its acceleration set to undo its speed).
-        Unstopped, 1 N m held on the 0.1 kg hand over 10 steps reaches ~1e86 rad and the first
-        solve fails."""
-        forces = self.forces if forces is None else np.asarray(forces)
-        guess = np.zeros(self._size)
-        q = np.array(self.q0 if q0 is None else q0, float)
-        v = np.array(self.v0 if v0 is None else v0, float)
+    def rollout_guess(self, torque, q0, v0, forces) -> np.ndarray:
+        """The model's own accelerations along its Taylor rollout under a held ``torque`` from
+        ``q0``, ``v0`` under the modelled ``forces`` (m, k, 3), a joint that would cross a limit
+        being stopped there (:meth:`ProblemDescription.rollout_guess`)."""
+        forces = np.asarray(forces)
+        guess = np.zeros(self.size)
+        q = np.array(q0, float)
+        v = np.array(v0, float)
         modelled = self.measured + self.known
         points = [d.local_point(self.model) for d in modelled]
         for y in range(self.k):
@@ -788,26 +643,28 @@ class MpcProblem:
             guess[torque_indices] = torque
         return guess
 
-    def shifted_guess(self, solution: np.ndarray, multipliers=None) -> np.ndarray:
-        """The last solution moved one step earlier (the receding horizon's warm start). With
-        that solution's ``multipliers`` (:attr:`SolveOutcome.multipliers`), they are shifted
-        alike and warm-start the SQP's first iteration from this guess (its curvature term: the
-        iteration is then Newton's, not Gauss-Newton's)."""
+    def shifted_guess(self, solution: np.ndarray) -> np.ndarray:
+        """The last solution moved one step earlier (the receding horizon's warm start)."""
         guess = np.array(solution, dtype=float)
         for series in (self.layout.a, self.layout.tau):
             for y in range(len(series) - 1):
                 guess[series[y]] = solution[series[y + 1]]
-        self._warm = None
-        if multipliers is not None and np.all(np.isfinite(multipliers)):
-            by_step = np.asarray(multipliers, float).reshape(self.k, self.n)
-            self._warm = (guess, np.concatenate([by_step[1:], by_step[-1:]]).reshape(-1))
         return guess
 
-    def predicted_states(self, solution: np.ndarray, q0=None, v0=None):
+    def shifted_multipliers(self, multipliers) -> np.ndarray | None:
+        """The last solution's dynamics multipliers (:attr:`SolveOutcome.multipliers`, k n)
+        moved one step earlier as :meth:`shifted_guess` moves the solution, to warm-start the
+        SQP's first iteration from that guess (its curvature term: the iteration is then
+        Newton's, not Gauss-Newton's); None where there are none (not all finite)."""
+        if multipliers is None or not np.all(np.isfinite(multipliers)):
+            return None
+        by_step = np.asarray(multipliers, float).reshape(self.k, self.n)
+        return np.concatenate([by_step[1:], by_step[-1:]]).reshape(-1)
+
+    def predicted_states(self, solution: np.ndarray, q0, v0):
         """The predicted joint angles and speeds (k + 1, n) each, steps 0..k, of a decision
-        vector from the measured state (by default the loaded one)."""
-        q0 = self.q0 if q0 is None else np.asarray(q0, float)
-        v0 = self.v0 if v0 is None else np.asarray(v0, float)
+        vector from the measured state ``q0``, ``v0``."""
+        q0, v0 = np.asarray(q0, float), np.asarray(v0, float)
         a = np.asarray(solution)[np.concatenate(self.layout.a)]
         steps = np.arange(self.k + 1)[:, None] * self.dt
         return (q0 + steps * v0 + self._angle_map @ a, v0 + self._speed_map @ a)
@@ -826,24 +683,3 @@ def _taylor_maps(n: int, k: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     eye = np.eye(n)
     return (np.einsum("yj,ab->yajb", angle_weights, eye).reshape(k + 1, n, k * n),
             np.einsum("yj,ab->yajb", speed_weights, eye).reshape(k + 1, n, k * n))
-
-
-def _infeasible(result) -> bool:
-    """Whether the solver reported the constraints infeasible (SNOPT 11-16, IPOPT's infeasible
-    problem), as opposed to failing to converge."""
-    try:
-        return result.get_solution_result() == SolutionResult.kInfeasibleConstraints
-    except Exception:  # a fake solver in tests may give none
-        return False
-
-
-def _solver_code(result) -> float:
-    """The solver's own status number: SNOPT's info code or IPOPT's status."""
-    try:
-        details = result.get_solver_details()
-    except Exception:  # a fake solver in tests may give none
-        return math.nan
-    for name in ("info", "status"):
-        if hasattr(details, name):
-            return float(getattr(details, name))
-    return math.nan

@@ -1,5 +1,6 @@
 """Sequential quadratic programming for a quadratic cost under linear limits and one nonlinear
-equality, the shape of the controller's condensed problem (systems.mpc):
+equality, the shape of the controller's condensed problem (systems.mpc_problem, solved with
+this module by systems.mpc_solvers.SqpSolver; nothing here knows of the controller):
 
     minimise   f(x) = 1/2 x^T H x + g^T x + c
     subject to r(x) = 0                       (nonlinear, r and its Jacobian J from one call)
@@ -61,14 +62,13 @@ Clarabel on a MathematicalProgram whose coefficients are updated in place.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
 __all__ = ["SqpProblem", "SqpResult", "SqpStatus", "solve", "solve_condensed", "Handover",
-           "QP_SOLVERS", "QpSolver", "ProgramSolver", "ProgramResult", "qp_solver"]
+           "Condensing", "QP_SOLVERS", "QpSolver", "qp_solver"]
 
 QP_SOLVERS = ("daqp", "quadprog", "clarabel")
 
@@ -264,13 +264,13 @@ _MAX_RESTORATION_STEPS = 20
 
 
 def solve(problem: SqpProblem, x0: np.ndarray, qp: QpSolver, tolerance: float = 1e-8,
-          max_iterations: int = 50, condensing: _Condensing | None = None) -> SqpResult:
+          max_iterations: int = 50, condensing: Condensing | None = None) -> SqpResult:
     """The SQP of the module docstring from ``x0`` (``condensing``: the problem's, if already
     built for its structure)."""
     x = np.array(x0, dtype=float)
     H, g = problem.hessian, problem.gradient
     if condensing is None and problem.dependent is not None:
-        condensing = _Condensing(problem)
+        condensing = Condensing(problem)
     r, J = problem.residual(x)
     mu, multipliers = 0.0, None
     iterations = 0
@@ -485,8 +485,11 @@ def _max_abs(values: np.ndarray) -> float:
     return float(np.abs(values).max()) if len(values) else 0.0
 
 
-class _Condensing:
-    """The fixed part of condensing a problem onto the variables its equality leaves free."""
+class Condensing:
+    """The fixed part of condensing a problem onto the variables its equality leaves free: its
+    structure alone (which variables, the limits' columns on the dependent ones, which of them
+    are bounded), so one serves every problem of that structure (:func:`solve`'s
+    ``condensing``)."""
 
     def __init__(self, problem: SqpProblem):
         size = len(problem.gradient)
@@ -555,111 +558,3 @@ def _step(problem: SqpProblem, condensing, x, B, gradient, r, J, qp: QpSolver,
     if len(bounded):
         stationary[np.searchsorted(dependent, bounded)] += of_rows[len(lo):]
     return d, status, -(inverse.T @ stationary)
-
-
-class ProgramResult:
-    """The outcome of :class:`ProgramSolver`, answering as Drake's MathematicalProgramResult
-    does where the controller reads one, plus the SQP's ``iterations``."""
-
-    def __init__(self, result: SqpResult):
-        self.sqp = result
-        self.iterations = result.iterations
-
-    def is_success(self) -> bool:
-        return self.sqp.success
-
-    def GetSolution(self) -> np.ndarray:
-        return self.sqp.x.copy()
-
-    def get_optimal_cost(self) -> float:
-        return self.sqp.objective if self.sqp.success else math.nan
-
-    def get_solution_result(self):
-        from pydrake.solvers import SolutionResult
-        return {SqpStatus.CONVERGED: SolutionResult.kSolutionFound,
-                SqpStatus.INFEASIBLE: SolutionResult.kInfeasibleConstraints,
-                SqpStatus.ITERATION_LIMIT: SolutionResult.kIterationLimit,
-                }.get(self.sqp.status, SolutionResult.kSolverSpecificError)
-
-    def get_solver_details(self):
-        return self.sqp  # its ``status``: SqpStatus
-
-
-class ProgramSolver:
-    """This module's SQP as a solver of a Drake MathematicalProgram of the module's shape: its
-    quadratic costs (their sum's Hessian is the constant H), its linear constraints (the
-    limits), its bounding boxes, and one nonlinear equality whose residual and Jacobian over the
-    whole decision vector come from ``residual(x) -> (r, J)`` in one call (the program's own
-    binding of it, evaluated through AutoDiff, would cross pybind once per entry). Every
-    coefficient and bound is read from the program at each ``Solve``, so updating the program in
-    place (as the controller does each update, and to relax its limits) is all it takes.
-
-    ``Solve(prog, initial_guess, options)`` has the signature of Drake's solvers; ``options``
-    (SNOPT's and IPOPT's) are not read: ``tolerance`` and ``max_iterations`` are this solver's.
-    """
-
-    def __init__(self, prog, residual, dependent=None, curvature=None, qp: str = "daqp",
-                 tolerance: float = 1e-8, max_iterations: int = 50, consistent=None):
-        self.residual, self.curvature, self.consistent = residual, curvature, consistent
-        self.dependent = None if dependent is None else np.asarray(dependent)
-        self.qp = qp_solver(qp)
-        self.tolerance, self.max_iterations = float(tolerance), int(max_iterations)
-        self._fixed = None
-        self._condensing = None
-
-    def problem(self, prog) -> SqpProblem:
-        """The program's current data as an :class:`SqpProblem`. The Hessian and the limit
-        matrix are read at the first call: the program's structure and those coefficients are
-        fixed once built (the controller changes the costs' linear and constant terms, the
-        limits' bounds and the torque box, read at every call)."""
-        if self._fixed is None:
-            self._fixed = self._read_fixed(prog)
-        H, A, boxes, costs, bounds = self._fixed
-        lb, ub = np.full(prog.num_vars(), -np.inf), np.full(prog.num_vars(), np.inf)
-        for indices, box in boxes:  # read at every call: the torque box follows tiring muscles
-            lb[indices] = np.maximum(lb[indices], box.lower_bound())
-            ub[indices] = np.minimum(ub[indices], box.upper_bound())
-        g, constant = np.zeros(len(lb)), 0.0
-        for where, cost in costs:
-            g[where] += cost.b()
-            constant += cost.c()
-        lo = np.concatenate([b.lower_bound() for b in bounds]) if bounds else np.zeros(0)
-        hi = np.concatenate([b.upper_bound() for b in bounds]) if bounds else np.zeros(0)
-        return SqpProblem(hessian=H, gradient=g, constant=constant, residual=self.residual,
-                          limits=A, lo=lo, hi=hi, lb=lb, ub=ub, dependent=self.dependent,
-                          curvature=self.curvature, consistent=self.consistent)
-
-    def _read_fixed(self, prog):
-        size = prog.num_vars()
-        where = lambda binding: np.asarray(  # noqa: E731
-            prog.FindDecisionVariableIndices(binding.variables()))
-        # The evaluators are kept: the program's structure is fixed, and updating it in place
-        # changes these objects' coefficients and bounds, which each call reads.
-        H, costs = np.zeros((size, size)), []
-        for binding in prog.quadratic_costs():
-            costs.append((where(binding), binding.evaluator()))
-            H[np.ix_(costs[-1][0], costs[-1][0])] += binding.evaluator().Q()
-        rows = []
-        for binding in prog.linear_constraints():
-            constraint = binding.evaluator()
-            row = np.zeros((constraint.num_constraints(), size))
-            row[:, where(binding)] = constraint.GetDenseA()
-            rows.append(row)
-        boxes = [(where(binding), binding.evaluator())
-                 for binding in prog.bounding_box_constraints()]
-        A = np.vstack(rows) if rows else np.zeros((0, size))
-        bounds = [binding.evaluator() for binding in prog.linear_constraints()]
-        return H, A, boxes, costs, bounds
-
-    def Solve(self, prog, initial_guess=None, options=None,
-              iterations_used: int = 0) -> ProgramResult:
-        """``iterations_used``: iterations already spent on this solve (by
-        :func:`solve_condensed`, which hands its iterate over), counted against the limit."""
-        guess = np.zeros(prog.num_vars()) if initial_guess is None else initial_guess
-        problem = self.problem(prog)
-        if self._condensing is None and problem.dependent is not None:
-            self._condensing = _Condensing(problem)
-        result = solve(problem, guess, self.qp, self.tolerance,
-                       max(1, self.max_iterations - iterations_used), self._condensing)
-        result.iterations += iterations_used
-        return ProgramResult(result)
