@@ -51,6 +51,7 @@ from limb_mpc.systems.arm_parameters import ArmParameters
 from limb_mpc.systems.disturbances import Disturbance
 from limb_mpc.systems.mpc import MpcSettings
 from limb_mpc.systems.mpc_problem import MpcProblem
+from limb_mpc.systems.mpc_solvers import make_solver
 from common import print_table  # benchmarks/common.py: the script's own folder is on sys.path
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -104,18 +105,22 @@ class Ours:
 
     def __init__(self, c: dict, solver: str = "snopt"):
         self.problem = MpcProblem(c["arm"], MpcSettings(window_steps=c["k"], solver=solver))
+        self.solver = make_solver(self.problem)
         self.qd, self.n, self.last, self.multipliers = c["qd"], len(c["qd"]), None, None
         self.initial = np.clip(np.ones(self.n), c["arm"].tau_lower, c["arm"].tau_upper)
 
     def step(self, x) -> tuple[float, np.ndarray | None]:
         p, n = self.problem, self.n
         start = time.perf_counter()
-        p.load(x[:n], x[n:], self.qd, np.zeros(n), p.modelled_forces(0.0))
-        guess = (p.rollout_guess(self.initial) if self.last is None
-                 else p.shifted_guess(self.last, self.multipliers))
-        outcome = p.solve(guess)
+        d = p.describe(x[:n], x[n:], self.qd, np.zeros(n), p.modelled_forces(0.0))
+        if self.last is None:
+            guess, multipliers = d.rollout_guess(self.initial), None
+        else:
+            guess = p.shifted_guess(self.last)
+            multipliers = p.shifted_multipliers(self.multipliers)
+        outcome = self.solver.solve(d, guess, multipliers=multipliers)
         if not outcome.success:
-            outcome = p.solve(guess, relax_limits=True)
+            outcome = self.solver.solve(d, guess, relax_limits=True, multipliers=multipliers)
         elapsed = (time.perf_counter() - start) * 1e3
         if outcome.success:
             self.last, self.multipliers = outcome.solution, outcome.multipliers
@@ -133,7 +138,9 @@ class CasadiPeer:
         start = time.perf_counter()
         self.loader = Ours(c)
         problem = self.loader.problem
-        d = problem.description()
+        n = problem.n
+        d = problem.describe(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
+                             problem.modelled_forces(0.0))
         model, n, k, size = problem.model, problem.n, problem.k, len(d.cost_linear)
         modelled = problem.measured + problem.known
         x = casadi.SX.sym("x", size)
@@ -175,10 +182,10 @@ class CasadiPeer:
     def step(self, x) -> tuple[float, np.ndarray | None]:
         loader, n = self.loader, self.n
         p = loader.problem
-        p.load(x[:n], x[n:], loader.qd, np.zeros(n), p.modelled_forces(0.0))
-        d = p.description()  # the loaded numbers, handed over as parameters (not timed)
+        # The update's numbers, handed over as parameters (not timed).
+        d = p.describe(x[:n], x[n:], loader.qd, np.zeros(n), p.modelled_forces(0.0))
         start = time.perf_counter()
-        guess = p.rollout_guess(loader.initial) if self.last is None else p.shifted_guess(self.last)
+        guess = d.rollout_guess(loader.initial) if self.last is None else p.shifted_guess(self.last)
         parameters = np.concatenate([x[:n], x[n:], d.cost_linear, [d.cost_constant],
                                      d.forces.ravel() if d.forces.size else [0.0],
                                      d.torque_offset])

@@ -44,6 +44,7 @@ from limb_mpc.diagrams.simulation import UnreachableTargetWarning
 from limb_mpc.systems import sqp
 from limb_mpc.systems.mpc_problem import MpcProblem
 from limb_mpc.systems.mpc_settings import MpcSettings
+from limb_mpc.systems.mpc_solvers import SqpSolver, make_solver
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -56,19 +57,16 @@ class Sqp(Ours):
 
     def __init__(self, c: dict, qp: str, condensed_kernel: bool = True):
         super().__init__(c, "sqp")
-        if not condensed_kernel:
-            self.problem = MpcProblem(c["arm"], MpcSettings(window_steps=c["k"], solver="sqp"),
-                                      condensed_kernel=False)
-        self.problem._solver.qp = sqp.qp_solver(qp)
+        self.solver = SqpSolver(self.problem, qp, condensed=condensed_kernel)
         self.iterations: list[float] = []
-        solve = self.problem.solve
+        solve = self.solver.solve
 
-        def counted(guess, relax_limits=False):
-            outcome = solve(guess, relax_limits)
+        def counted(update, guess, relax_limits=False, multipliers=None):
+            outcome = solve(update, guess, relax_limits, multipliers)
             self.iterations.append(outcome.iterations)
             return outcome
 
-        self.problem.solve = counted
+        self.solver.solve = counted
 
 
 class Reference(Ours):
@@ -78,6 +76,7 @@ class Reference(Ours):
         super().__init__(c)
         self.problem = MpcProblem(c["arm"], MpcSettings(window_steps=c["k"], solver="ipopt",
                                                          tolerance=1e-10))
+        self.solver = make_solver(self.problem)
 
 
 def replay(c: dict, states) -> list[dict]:

@@ -187,18 +187,20 @@ def test_the_controllers_model_holds_the_stops_with_exact_gradients(limb):
 
     from limb_mpc.systems.mpc_problem import MpcProblem
     from limb_mpc.systems.mpc_settings import MpcSettings
+    from limb_mpc.systems.mpc_solvers import NlpSolver
 
     stops = stops_of(limb, stiffness=400.0, damping=3.0, band=0.05)
-    with_stops = MpcProblem(limb, MpcSettings(window_steps=3), joint_stops=stops)
-    without = MpcProblem(limb, MpcSettings(window_steps=3))
+    with_stops = NlpSolver(MpcProblem(limb, MpcSettings(window_steps=3), joint_stops=stops))
+    without = NlpSolver(MpcProblem(limb, MpcSettings(window_steps=3)))
     q0 = np.array([0.5, limb.q_upper[1] + 0.03, limb.q_lower[2] - 0.08])
     v0 = np.array([0.2, 0.5, -0.4])
-    for problem in (with_stops, without):
-        problem.load(q0, v0, np.zeros(3), np.zeros(3), np.zeros((0, 3, 3)))
+    for solver in (with_stops, without):
+        solver.write(solver.problem.describe(q0, v0, np.zeros(3), np.zeros(3),
+                                             np.zeros((0, 3, 3))))
     rng = np.random.default_rng(5)
     evaluator = with_stops.dynamics_constraint.evaluator()
     x = rng.uniform(-3, 3, evaluator.num_vars())
-    q, v = with_stops.predicted_states(x)
+    q, v = with_stops.problem.predicted_states(x, q0, v0)
     moments = np.concatenate([passive_moment(stops, q[y], v[y]) for y in range(3)])
     assert np.abs(moments).max() > 1.0  # the stops really act in the window
     np.testing.assert_allclose(evaluator.Eval(x),

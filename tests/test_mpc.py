@@ -1,5 +1,5 @@
-"""The model-predictive controller: its problem (MpcProblem), its retry policy, its update and
-its fault handling."""
+"""The model-predictive controller: its problem (MpcProblem) and the descriptions of its updates,
+its solvers, its retry policy, its update and its fault handling."""
 
 import numpy as np
 import pytest
@@ -10,7 +10,8 @@ from limb_mpc.systems import dynamics
 from limb_mpc.systems.disturbances import Disturbance
 from limb_mpc.systems.mpc import ModelPredictiveController, MpcSettings
 from limb_mpc.systems.mpc_policy import solve_with_retries
-from limb_mpc.systems.mpc_problem import MpcProblem, SolveOutcome
+from limb_mpc.systems.mpc_problem import MpcProblem
+from limb_mpc.systems.mpc_solvers import NlpSolver, SolveOutcome, make_solver
 from limb_mpc.systems.mpc_status import Attempt, SolverStatus
 
 CASE1 = dict(profile="constant", magnitude=4.0, direction_deg=90.0, link=1, distance=0.29827,
@@ -71,16 +72,18 @@ def test_model_residual_is_the_recursion_at_the_taylor_states(mode, limb, q0):
     step-by-step Taylor rollout."""
     known = Disturbance(**CASE1, kind="known")
     problem = MpcProblem(limb, MpcSettings(window_steps=3, torque_mode=mode), known=[known])
-    prog, layout = problem.prog, problem.layout
+    solver = NlpSolver(problem)
+    prog, layout = solver.prog, problem.layout
     rng = np.random.default_rng(3)
     q0, v0 = rng.uniform(-1, 1, 3), rng.uniform(-2, 2, 3)
     forces = rng.uniform(-5, 5, (1, 3, 3))
-    problem.load(q0, v0, np.zeros(3), np.zeros(3), forces)
+    update = problem.describe(q0, v0, np.zeros(3), np.zeros(3), forces)
+    solver.write(update)
     x = rng.uniform(-20, 20, prog.num_vars())
-    binding = problem.dynamics_constraint
+    binding = solver.dynamics_constraint
     residuals = binding.evaluator().Eval(x[prog.FindDecisionVariableIndices(binding.variables())])
     # The description's residual is the same function as the program's constraint.
-    np.testing.assert_array_equal(problem.description().residual(x)[0], residuals)
+    np.testing.assert_array_equal(update.residual(x)[0], residuals)
     accelerations = [x[indices] for indices in layout.a]
     q, v = taylor_rollout(q0, v0, accelerations)
     expected = []
@@ -90,7 +93,7 @@ def test_model_residual_is_the_recursion_at_the_taylor_states(mode, limb, q0):
         expected.extend(dynamics.inverse_dynamics(limb, q[y], v[y], accelerations[y])
                         - dynamics.generalized_force(limb, q[y], [force]) - tau)
     np.testing.assert_allclose(residuals, expected, rtol=1e-10, atol=1e-9)
-    predicted_q, predicted_v = problem.predicted_states(x)
+    predicted_q, predicted_v = update.predicted_states(x)
     np.testing.assert_allclose(predicted_q, q, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(predicted_v, v, rtol=1e-12, atol=1e-12)
 
@@ -98,10 +101,12 @@ def test_model_residual_is_the_recursion_at_the_taylor_states(mode, limb, q0):
 def test_constraint_gradients_match_finite_differences(limb):
     measured = Disturbance(**CASE1, kind="measured")
     problem = MpcProblem(limb, MpcSettings(window_steps=3), measured=[measured])
+    solver = NlpSolver(problem)
     rng = np.random.default_rng(4)
-    problem.load(rng.uniform(-1, 1, 3), rng.uniform(-1, 1, 3), np.zeros(3), np.zeros(3),
-                 rng.uniform(-4, 4, (1, 3, 3)))
-    evaluator = problem.dynamics_constraint.evaluator()
+    update = problem.describe(rng.uniform(-1, 1, 3), rng.uniform(-1, 1, 3), np.zeros(3),
+                              np.zeros(3), rng.uniform(-4, 4, (1, 3, 3)))
+    solver.write(update)
+    evaluator = solver.dynamics_constraint.evaluator()
     x = rng.uniform(-5, 5, evaluator.num_vars())
     gradient = ExtractGradient(evaluator.Eval(InitializeAutoDiff(x)))
     step = 1e-6
@@ -109,7 +114,7 @@ def test_constraint_gradients_match_finite_differences(limb):
                         for e in np.eye(len(x))]).T
     np.testing.assert_allclose(gradient, numeric, rtol=1e-6, atol=1e-6)
     # The description's residual Jacobian, the one an SQP step linearises with, is the same.
-    np.testing.assert_allclose(problem.residual(x)[1], numeric, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(update.residual(x)[1], numeric, rtol=1e-6, atol=1e-6)
     # A gradient seed other than the identity is chained through (as any caller may pass).
     seed = rng.normal(size=(len(x), 2))
     chained = ExtractGradient(evaluator.Eval(InitializeAutoDiff(x, seed)))
@@ -119,10 +124,12 @@ def test_constraint_gradients_match_finite_differences(limb):
 def test_objective_matches_the_thesis_sum_and_its_gradient_finite_differences(limb, q0):
     settings = MpcSettings(window_steps=3, w1=[2.0, 3.0, 4.0], w2=[0.5], w3=[0.1])
     problem = MpcProblem(limb, settings)
+    solver = NlpSolver(problem)
     qd = np.array([0.1, -0.3, 0.2])
     v0 = np.array([0.3, -0.2, 0.5])
-    problem.load(q0, v0, qd, np.zeros(3), np.zeros((0, 3, 3)))
-    prog, layout = problem.prog, problem.layout
+    d = problem.describe(q0, v0, qd, np.zeros(3), np.zeros((0, 3, 3)))
+    solver.write(d)
+    prog, layout = solver.prog, problem.layout
     index = prog.FindDecisionVariableIndices
     x = np.random.default_rng(5).uniform(-1, 1, prog.num_vars())
 
@@ -137,7 +144,6 @@ def test_objective_matches_the_thesis_sum_and_its_gradient_finite_differences(li
                  for y in range(1, 4))
     assert objective(x) == pytest.approx(thesis, rel=1e-12)
     # The description's quadratic is the same objective.
-    d = problem.description()
     assert 0.5 * x @ d.cost_hessian @ x + d.cost_linear @ x + d.cost_constant == pytest.approx(
         thesis, rel=1e-12)
     gradient = _autodiff_gradient(objective, x)
@@ -167,8 +173,8 @@ def test_snopt_and_ipopt_return_the_same_torque(mode, limb, q0):
     for solver in ("snopt", "ipopt"):
         settings = MpcSettings(solver=solver, torque_mode=mode, window_steps=3, tolerance=1e-9)
         problem = MpcProblem(limb, settings)
-        problem.load(q0, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros((0, 3, 3)))
-        outcome = problem.solve(problem.rollout_guess(np.ones(3)))
+        update = problem.describe(q0, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros((0, 3, 3)))
+        outcome = make_solver(problem).solve(update, update.rollout_guess(np.ones(3)))
         assert outcome.success, solver
         torques.append(outcome.torque)
     np.testing.assert_allclose(torques[0], torques[1], rtol=1e-5, atol=1e-5)
@@ -260,7 +266,7 @@ def test_after_every_restart_fails_the_limits_are_relaxed_before_the_torque_is_h
     assert status[SolverStatus.FAILURES] == 3
     assert np.all(torque >= limb.tau_lower) and np.all(torque <= limb.tau_upper)
     # The angle limits are back for the next update: its program is the full one again.
-    bounds = controller.problem.prog.linear_constraints()[0].evaluator()
+    bounds = controller.solver.prog.linear_constraints()[0].evaluator()
     assert np.all(np.isfinite(bounds.lower_bound())) and np.all(np.isfinite(bounds.upper_bound()))
 
 
@@ -302,22 +308,23 @@ def test_description_limits_and_bounds_are_the_programs(limb):
     are the joint limits less that drift, and its variable bounds are the program's torque
     bounds: the same constraints the Drake program holds."""
     problem = MpcProblem(limb, MpcSettings(window_steps=4, torque_mode="per_step"))
+    solver = NlpSolver(problem)
     rng = np.random.default_rng(6)
     q0, v0 = rng.uniform(-1, 1, 3), rng.uniform(-2, 2, 3)
-    problem.load(q0, v0, np.zeros(3), np.zeros(3), np.zeros((0, 4, 3)))
-    d = problem.description()
-    x = rng.uniform(-10, 10, problem.prog.num_vars())
-    q, _ = problem.predicted_states(x)
+    d = problem.describe(q0, v0, np.zeros(3), np.zeros(3), np.zeros((0, 4, 3)))
+    solver.write(d)
+    x = rng.uniform(-10, 10, solver.prog.num_vars())
+    q, _ = d.predicted_states(x)
     drift = q0 + 0.05 * np.arange(1, 5)[:, None] * v0
     np.testing.assert_allclose(d.limit_matrix @ x, (q[1:] - drift).ravel(), atol=1e-12)
     np.testing.assert_allclose(d.limit_lower, (limb.q_lower - drift).ravel(), atol=1e-15)
     np.testing.assert_allclose(d.limit_upper, (limb.q_upper - drift).ravel(), atol=1e-15)
-    limits = problem.prog.linear_constraints()[0].evaluator()
+    limits = solver.prog.linear_constraints()[0].evaluator()
     np.testing.assert_array_equal(limits.lower_bound(), d.limit_lower)
     lower = np.full(len(x), -np.inf)
     upper = np.full(len(x), np.inf)
-    index = problem.prog.FindDecisionVariableIndices
-    for box in problem.prog.bounding_box_constraints():
+    index = solver.prog.FindDecisionVariableIndices
+    for box in solver.prog.bounding_box_constraints():
         lower[index(box.variables())] = box.evaluator().lower_bound()
         upper[index(box.variables())] = box.evaluator().upper_bound()
     np.testing.assert_array_equal(d.variable_lower, lower)
@@ -327,21 +334,17 @@ def test_description_limits_and_bounds_are_the_programs(limb):
 
 def test_relaxed_solve_restores_the_angle_limits(limb, q0):
     problem = MpcProblem(limb)
-    problem.load(q0, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros((0, 2, 3)))
-    before = problem.description().limit_lower
-    outcome = problem.solve(problem.rollout_guess(np.ones(3)), relax_limits=True)
+    solver = NlpSolver(problem)
+    update = problem.describe(q0, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros((0, 2, 3)))
+    before = update.limit_lower
+    outcome = solver.solve(update, update.rollout_guess(np.ones(3)), relax_limits=True)
     assert outcome.success and outcome.relaxed
-    bounds = problem.prog.linear_constraints()[0].evaluator()
+    bounds = solver.prog.linear_constraints()[0].evaluator()
     np.testing.assert_array_equal(bounds.lower_bound(), before)
 
 
-class _ScriptedProblem:
-    """A fake problem for the retry policy: each solve returns the next scripted outcome
-    ("ok", "fail" or "infeasible") and records the guess and whether the limits were relaxed."""
-
-    def __init__(self, script, infeasible_whatever_the_guess=True):
-        self.script, self.calls = list(script), []
-        self.infeasible_whatever_the_guess = infeasible_whatever_the_guess
+class _ScriptedUpdate:
+    """A fake update for the retry policy: its guesses are numbers that name them."""
 
     def rollout_guess(self, torque):
         return np.array([10.0 + float(np.sum(torque))])
@@ -349,8 +352,20 @@ class _ScriptedProblem:
     def gravity_torque(self):
         return np.array([2.0, 3.0])
 
-    def solve(self, guess, relax_limits=False):
+
+class _ScriptedSolver:
+    """A fake solver for the retry policy: each solve returns the next scripted outcome
+    ("ok", "fail" or "infeasible") and records the guess and whether the limits were relaxed,
+    and the multipliers it was given."""
+
+    def __init__(self, script, infeasible_whatever_the_guess=True):
+        self.script, self.calls, self.multipliers = list(script), [], []
+        self.infeasible_whatever_the_guess = infeasible_whatever_the_guess
+
+    def solve(self, update, guess, relax_limits=False, multipliers=None):
+        assert isinstance(update, _ScriptedUpdate)
         self.calls.append((float(guess[0]), relax_limits))
+        self.multipliers.append(multipliers)
         kind = self.script.pop(0)
         if kind == "ok":
             return SolveOutcome(True, np.array([0.5, -0.5]), guess.copy(), 7.0, 4.0, 1.0, 0.25,
@@ -381,7 +396,7 @@ HELD_TORQUE = np.array([9.0, 9.0])
     (["infeasible", "infeasible"], True, [(WARM, False), (WARM, True)], Attempt.HELD, 2),
 ])
 def test_retry_policy_tries_the_attempts_in_order(script, relax, calls, attempt, failures):
-    check_policy(_ScriptedProblem(script), script, relax, calls, attempt, failures)
+    check_policy(_ScriptedSolver(script), script, relax, calls, attempt, failures)
 
 
 @pytest.mark.parametrize("script, calls, attempt, failures", [
@@ -396,13 +411,19 @@ def test_retry_policy_tries_the_attempts_in_order(script, relax, calls, attempt,
 ])
 def test_an_sqp_verdict_of_infeasible_limits_is_heard_from_the_second_guess(script, calls,
                                                                              attempt, failures):
-    check_policy(_ScriptedProblem(script, infeasible_whatever_the_guess=False), script, True,
+    check_policy(_ScriptedSolver(script, infeasible_whatever_the_guess=False), script, True,
                  calls, attempt, failures)
 
 
-def check_policy(problem, script, relax, calls, attempt, failures):
-    outcome = solve_with_retries(problem, np.array([WARM]), HELD_TORQUE, relax)
-    assert problem.calls == calls
+def check_policy(solver, script, relax, calls, attempt, failures):
+    warm_multipliers = np.array([0.5, 0.25])
+    outcome = solve_with_retries(solver, _ScriptedUpdate(), np.array([WARM]), HELD_TORQUE, relax,
+                                 warm_multipliers)
+    assert solver.calls == calls
+    # The warm guess's multipliers go with it (its first solve and the relaxed one), never with
+    # a restart's guess.
+    for (guess, _), multipliers in zip(solver.calls, solver.multipliers):
+        assert (multipliers is warm_multipliers) == (guess == WARM)
     assert outcome.attempt == attempt and outcome.failures == failures
     assert outcome.solve_time == pytest.approx(0.25 * len(calls))
     row = outcome.status_row(1.5)
@@ -443,14 +464,13 @@ def test_description_maps_and_residual_inputs_give_the_programs_residual(limb):
     q0, v0 = rng.uniform(-1, 1, 3), rng.uniform(-1, 1, 3)
     forces = rng.uniform(-4, 4, (1, 3, 3))
     estimate = np.array([0.7, -0.2, 0.05])
-    problem.load(q0, v0, np.zeros(3), np.zeros(3), forces, estimate)
-    d = problem.description()
+    d = problem.describe(q0, v0, np.zeros(3), np.zeros(3), forces, estimate)
     push = dynamics.PointForce.at_distance(limb, 1, 0.29827, forces[0, 0])
     np.testing.assert_allclose(d.torque_offset,
                                estimate - dynamics.generalized_force(limb, q0, [push]),
                                atol=1e-12)
-    x = rng.uniform(-5, 5, problem.prog.num_vars())
-    q, v = problem.predicted_states(x)
+    x = rng.uniform(-5, 5, problem.size)
+    q, v = d.predicted_states(x)
     expected = []
     for y in range(3):
         np.testing.assert_allclose(q0 + y * 0.05 * v0 + d.angle_map[y] @ x, q[y], atol=1e-12)
@@ -459,3 +479,79 @@ def test_description_maps_and_residual_inputs_give_the_programs_residual(limb):
                                                   [d.forces[0, y]], [1], [measured.local_point(limb)])
                         - x[d.layout.tau[0]] - d.torque_offset)
     np.testing.assert_allclose(d.residual(x)[0], expected, rtol=1e-10, atol=1e-9)
+
+
+def _snapshot(value):
+    """What ``value`` holds, comparable with ==: arrays by their bytes, containers and the
+    fields of dataclasses (those they compare) item by item, attributes of the problem by
+    name; any other object (a kernel, an arm) by identity, the same object held."""
+    import dataclasses
+
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, np.ndarray):
+        return ("array", value.dtype.str, value.shape, value.tobytes())
+    if isinstance(value, (list, tuple)):
+        return tuple(_snapshot(item) for item in value)
+    if isinstance(value, dict):
+        return tuple((key, _snapshot(item)) for key, item in value.items())
+    if isinstance(value, MpcProblem):
+        return tuple((name, _snapshot(item)) for name, item in sorted(vars(value).items()))
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return (type(value).__name__, id(value),
+                tuple((f.name, _snapshot(getattr(value, f.name)))
+                      for f in dataclasses.fields(value) if f.compare))
+    return ("object", id(value))
+
+
+@pytest.mark.parametrize("solver", ["snopt", "sqp"])
+def test_a_problem_shared_by_a_tired_controller_and_a_fresh_one_is_never_changed(limb, q0,
+                                                                                 solver):
+    """One problem taken first by a controller whose muscles have tired (its capacity input at
+    0.3: every update a narrower torque box) and then by a fresh one: the fresh one's updates
+    are to the bit those of a controller with a problem of its own, with nothing set back in
+    between, and the problem's attributes are as built after each."""
+    settings = MpcSettings(solver=solver)
+    shared = MpcProblem(limb, settings)
+    built = _snapshot(shared)
+    capacity = 0.3
+
+    def run(controller, tired=False):
+        context = controller_context(controller, q0, np.zeros(3))
+        if tired:
+            controller.capacity_port.FixValue(context, np.full(6, capacity))
+        rows = []
+        for i in range(4):
+            torque, status = update(controller, context, 0.05 * i)
+            rows.append(np.concatenate([torque, np.delete(status, SolverStatus.SOLVE_TIME)]))
+        return np.array(rows)
+
+    tired = run(ModelPredictiveController(limb, problem=shared, fatigue_aware=True), tired=True)
+    assert _snapshot(shared) == built
+    again = run(ModelPredictiveController(limb, problem=shared))
+    assert _snapshot(shared) == built
+    fresh = run(ModelPredictiveController(limb, settings))
+    np.testing.assert_array_equal(again, fresh)
+    # The tired box bound: its torques stay in it where the fresh ones leave it.
+    box = capacity * np.maximum(np.abs(limb.tau_lower), np.abs(limb.tau_upper))
+    assert np.all(np.abs(tired[:, :3]) <= box + 1e-9)
+    assert np.any(np.abs(fresh[:, :3]) > box)
+
+
+def test_an_updates_description_is_frozen(limb, q0):
+    problem = MpcProblem(limb, MpcSettings(window_steps=3))
+    update = problem.describe(q0, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros((0, 3, 3)),
+                              torque_lower=0.5 * np.asarray(limb.tau_lower),
+                              torque_upper=0.5 * np.asarray(limb.tau_upper))
+    import dataclasses
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        update.q0 = np.ones(3)
+    for array in (update.q0, update.forces, update.limit_lower, update.cost_linear,
+                  update.variable_upper, problem.cost_hessian, problem.limit_matrix):
+        with pytest.raises(ValueError, match="read-only"):
+            array[...] = 0.0
+    np.testing.assert_array_equal(update.variable_upper[problem.layout.tau[0]],
+                                  0.5 * np.asarray(limb.tau_upper))
+    # Another update's description leaves this one as it was.
+    problem.describe(-np.asarray(q0), np.ones(3), np.ones(3), np.ones(3), np.zeros((0, 3, 3)))
+    np.testing.assert_array_equal(update.q0, q0)

@@ -11,28 +11,31 @@ from limb_mpc.systems.arm_parameters import ArmParameters
 from limb_mpc.systems.disturbances import Disturbance
 from limb_mpc.systems.mpc_problem import MpcProblem
 from limb_mpc.systems.mpc_settings import MpcSettings
+from limb_mpc.systems.mpc_solvers import SqpSolver
 
 # The bundled case1 push as the model knows it (kind "known"): a force enters the residual.
 KNOWN_PUSH = dict(profile="constant", magnitude=4.0, direction_deg=90.0, link=1,
                   distance=0.29827, start=0.0, end=4.5, kind="known")
 
 
-def loaded_problem(k: int, known: bool, seed: int = 3) -> MpcProblem:
+def loaded_problem(k: int, known: bool, seed: int = 3):
+    """A problem with the SQP, its solver and the description of an update."""
     limb = ArmParameters.upper_limb_50th()
     problem = MpcProblem(limb, MpcSettings(window_steps=k, solver="sqp"),
                          known=[Disturbance(**KNOWN_PUSH)] if known else [])
-    if problem._condensed is None:
+    if problem.condensed_kernel is None:
         pytest.skip("the condensed kernel needs a C compiler")
     rng = np.random.default_rng(seed)
     q0 = np.clip(rng.normal(size=3), limb.q_lower + 0.2, limb.q_upper - 0.2)
-    problem.load(q0, rng.normal(size=3), np.zeros(3), np.zeros(3), problem.modelled_forces(0.0),
-                 disturbance_estimate=rng.normal(size=3))
-    return problem
+    update = problem.describe(q0, rng.normal(size=3), np.zeros(3), np.zeros(3),
+                              problem.modelled_forces(0.0),
+                              disturbance_estimate=rng.normal(size=3))
+    return problem, SqpSolver(problem), update
 
 
-def kernel_point(problem: MpcProblem, x, multipliers):
-    """The kernel's outputs at ``x`` with ``multipliers`` on the loaded update, the input row
-    filled as the solve fills it."""
+def kernel_point(solver: SqpSolver, update, x, multipliers):
+    """The kernel's outputs at ``x`` with ``multipliers`` on ``update``, the input row filled
+    as the solve fills it."""
     captured = {}
 
     def evaluate_once(evaluate, x0, warm, tolerance, max_iterations):
@@ -41,8 +44,7 @@ def kernel_point(problem: MpcProblem, x, multipliers):
 
     solve_condensed, sqp.solve_condensed = sqp.solve_condensed, evaluate_once
     try:
-        problem._warm = (x, multipliers)
-        problem._solve_condensed(x, relax_limits=False)
+        solver._solve_condensed(update, x, False, multipliers)
     finally:
         sqp.solve_condensed = solve_condensed
     return captured["point"]
@@ -54,15 +56,15 @@ def test_condensed_qp_and_multipliers_are_the_generic_steps(k, known):
     Z^T B Z and the rest of ``sqp._step``'s condensing of the same problem (B = H + the
     curvature kernel's term); DAQP's step from them is the generic step, and the multipliers'
     affine map gives the generic step's multipliers."""
-    problem = loaded_problem(k, known)
+    problem, solver, update = loaded_problem(k, known)
     n, kn = problem.n, k * problem.n
     rng = np.random.default_rng(11)
-    x = problem.rollout_guess(problem.gravity_torque()) + 0.05 * rng.normal(size=kn + n)
+    x = update.rollout_guess(update.gravity_torque()) + 0.05 * rng.normal(size=kn + n)
     multipliers = rng.normal(size=kn)
-    point = kernel_point(problem, x, multipliers)
+    point = kernel_point(solver, update, x, multipliers)
 
-    program = problem._solver.problem(problem.prog)
-    condensing = sqp._Condensing(program)
+    program = solver.sqp_problem(update)
+    condensing = sqp.Condensing(program)
     r, J = program.residual(x)
     B = program.hessian + program.curvature(x, multipliers)
     gradient = program.hessian @ x + program.gradient
@@ -107,9 +109,9 @@ def test_condensed_qp_and_multipliers_are_the_generic_steps(k, known):
 def test_condensed_kernel_matches_its_dense_reference_with_a_modelled_force():
     """The compiled kernel against its numpy path (the dense condensing of the same
     equations, the residual's derivatives by complex steps and differences) on a loaded row."""
-    problem = loaded_problem(3, known=True)
-    kernel = problem._condensed
-    point = kernel_point(problem, problem.rollout_guess(np.ones(3)), np.linspace(-1, 1, 9))
+    problem, solver, update = loaded_problem(3, known=True)
+    kernel = problem.condensed_kernel
+    point = kernel_point(solver, update, update.rollout_guess(np.ones(3)), np.linspace(-1, 1, 9))
     (expected,) = kernel._numpy(kernel.row.copy(), kernel._parameter_values.copy())
     scale = np.max(np.abs(expected[np.isfinite(expected)]))
     finite = np.isfinite(expected)
@@ -123,19 +125,20 @@ def test_condensed_and_generic_iterations_solve_a_closed_loops_updates_alike():
     the SQP's tolerance, 1e-8 here), converged."""
     limb = ArmParameters.upper_limb_50th()
     settings = MpcSettings(window_steps=2, solver="sqp", tolerance=1e-8)
-    ours, generic = MpcProblem(limb, settings), MpcProblem(limb, settings, condensed_kernel=False)
-    if ours._condensed is None:
+    problem = MpcProblem(limb, settings)
+    ours, generic = SqpSolver(problem), SqpSolver(problem, condensed=False)
+    if ours.condensed_kernel is None:
         pytest.skip("the condensed kernel needs a C compiler")
-    assert generic._condensed is None
+    assert generic.condensed_kernel is None
     q, v = np.array([1.39623, -0.6108, 0.26179]), np.zeros(3)
     last = {}
-    for update in range(12):
+    for _ in range(12):
         solutions = {}
-        for name, problem in (("ours", ours), ("generic", generic)):
-            problem.load(q, v, np.zeros(3), np.zeros(3), problem.modelled_forces(0.0))
+        update = problem.describe(q, v, np.zeros(3), np.zeros(3), problem.modelled_forces(0.0))
+        for name, solver in (("ours", ours), ("generic", generic)):
             guess = (problem.shifted_guess(last[name]) if name in last
-                     else problem.rollout_guess(np.ones(3)))
-            outcome = problem.solve(guess)
+                     else update.rollout_guess(np.ones(3)))
+            outcome = solver.solve(update, guess)
             assert outcome.success and outcome.solver_code == sqp.SqpStatus.CONVERGED
             solutions[name] = last[name] = outcome.solution
         np.testing.assert_allclose(solutions["ours"], solutions["generic"], atol=1e-6)
@@ -149,10 +152,10 @@ def test_the_numpy_residual_runs_the_generic_iteration():
     condensed kernel and still solves."""
     limb = ArmParameters.upper_limb_50th()
     problem = MpcProblem(limb, MpcSettings(solver="sqp", residual_evaluator="numpy"))
-    assert problem._condensed is None
-    problem.load(np.array([1.0, -0.5, 0.2]), np.zeros(3), np.zeros(3), np.zeros(3),
-                 problem.modelled_forces(0.0))
-    assert problem.solve(problem.rollout_guess(problem.gravity_torque())).success
+    assert problem.condensed_kernel is None
+    update = problem.describe(np.array([1.0, -0.5, 0.2]), np.zeros(3), np.zeros(3), np.zeros(3),
+                              problem.modelled_forces(0.0))
+    assert SqpSolver(problem).solve(update, update.rollout_guess(update.gravity_torque())).success
 
 
 def test_the_kernel_hands_over_to_the_generic_iteration_where_it_cannot_go():
@@ -160,26 +163,28 @@ def test_the_kernel_hands_over_to_the_generic_iteration_where_it_cannot_go():
     problem's solve then reports what the generic SQP finds: infeasible limits."""
     limb = ArmParameters.upper_limb_50th()
     problem = MpcProblem(limb, MpcSettings(solver="sqp"))
-    if problem._condensed is None:
+    if problem.condensed_kernel is None:
         pytest.skip("the condensed kernel needs a C compiler")
+    solver = SqpSolver(problem)
     # Joint 1 just above its lower limit spinning down at 6 rad/s: no torque stops it inside
     # the window (tests/test_sqp_controller.py's infeasible window).
-    problem.load(np.array([limb.q_lower[0] + 0.05, -1.0, 0.0]), np.array([-6.0, 0.0, 0.0]),
-                 np.zeros(3), np.zeros(3), problem.modelled_forces(0.0))
-    guess = problem.rollout_guess(problem.gravity_torque())
+    update = problem.describe(np.array([limb.q_lower[0] + 0.05, -1.0, 0.0]),
+                              np.array([-6.0, 0.0, 0.0]), np.zeros(3), np.zeros(3),
+                              problem.modelled_forces(0.0))
+    guess = update.rollout_guess(update.gravity_torque())
     handed = []
-    solve_program = problem._solve_program
+    solve_generic = solver._solve_generic
 
     def recorded(*arguments, **options):
         handed.append(options)
-        return solve_program(*arguments, **options)
+        return solve_generic(*arguments, **options)
 
-    problem._solve_program = recorded
-    outcome = problem.solve(guess)
+    solver._solve_generic = recorded
+    outcome = solver.solve(update, guess)
     assert handed and not outcome.success and outcome.infeasible
-    relaxed = problem.solve(guess, relax_limits=True)
+    relaxed = solver.solve(update, guess, relax_limits=True)
     assert relaxed.success and relaxed.relaxed
-    assert isinstance(problem._condensed, condensed_step.CondensedStepEvaluator)
+    assert isinstance(solver.condensed_kernel, condensed_step.CondensedStepEvaluator)
 
 
 def test_past_the_joint_stops_the_generic_iteration_solves_with_the_stops_moment():
@@ -191,50 +196,52 @@ def test_past_the_joint_stops_the_generic_iteration_solves_with_the_stops_moment
     limb = ArmParameters.upper_limb_50th()
     stops = JointStopsConfig().resolve(limb)
     settings = MpcSettings(solver="sqp")
-    ours = MpcProblem(limb, settings, joint_stops=stops)
-    generic = MpcProblem(limb, settings, joint_stops=stops, condensed_kernel=False)
-    if ours._condensed is None:
+    problem = MpcProblem(limb, settings, joint_stops=stops)
+    ours, generic = SqpSolver(problem), SqpSolver(problem, condensed=False)
+    if ours.condensed_kernel is None:
         pytest.skip("the condensed kernel needs a C compiler")
     q0 = np.array([1.0, limb.q_upper[1] + 0.02, 0.2])
     outcomes = []
-    for problem in (ours, generic):
-        problem.load(q0, np.zeros(3), np.zeros(3), np.zeros(3), problem.modelled_forces(0.0))
-        assert not stops.inside(q0)
-        outcomes.append(problem.solve(problem.rollout_guess(problem.gravity_torque())))
+    update = problem.describe(q0, np.zeros(3), np.zeros(3), np.zeros(3),
+                              problem.modelled_forces(0.0))
+    assert not stops.inside(q0)
+    for solver in (ours, generic):
+        outcomes.append(solver.solve(update, update.rollout_guess(update.gravity_torque())))
     assert outcomes[0].success
     np.testing.assert_array_equal(outcomes[0].solution, outcomes[1].solution)
     assert outcomes[0].iterations == outcomes[1].iterations
 
 
 def test_the_shifted_guess_of_the_last_solution_carries_its_multipliers_shifted():
-    """The shifted guess made with a solution's multipliers (SolveOutcome.multipliers) carries
-    them shifted one step as the guess is, one made without carries none, and a solve started
-    with them reaches the cold start's solution (the thesis arm from its q0, pushed from the
-    fifth update on by what the model does not know, so each shifted guess is off)."""
+    """The last solution's multipliers (SolveOutcome.multipliers) shifted one step as its
+    shifted guess is, none where there are none, and a solve started with them reaches the
+    cold start's solution (the thesis arm from its q0, pushed from the fifth update on by what
+    the model does not know, so each shifted guess is off)."""
     limb = ArmParameters.upper_limb_50th()
     settings = MpcSettings(window_steps=2, solver="sqp")
-    warm, cold = MpcProblem(limb, settings), MpcProblem(limb, settings)
-    if warm._condensed is None:
+    problem = MpcProblem(limb, settings)
+    solver = SqpSolver(problem)
+    if solver.condensed_kernel is None:
         pytest.skip("the condensed kernel needs a C compiler")
     q, v = np.array([1.39623, -0.6108, 0.26179]), np.zeros(3)
     solutions, multipliers = {}, None
-    for update in range(12):
-        for name, problem in (("warm", warm), ("cold", cold)):
-            problem.load(q, v, np.zeros(3), np.zeros(3), problem.modelled_forces(0.0))
+    for update_number in range(12):
+        update = problem.describe(q, v, np.zeros(3), np.zeros(3), problem.modelled_forces(0.0))
+        for name in ("warm", "cold"):
+            warm_multipliers = None
             if name not in solutions:
-                guess = problem.rollout_guess(np.ones(3))
+                guess = update.rollout_guess(np.ones(3))
             elif name == "warm":
-                problem.shifted_guess(solutions[name])  # without multipliers: carries none
-                assert problem._warm is None
-                guess = problem.shifted_guess(solutions[name], multipliers)
+                assert problem.shifted_multipliers(None) is None
+                assert problem.shifted_multipliers(np.full(6, np.nan)) is None
+                guess = problem.shifted_guess(solutions[name])
+                warm_multipliers = problem.shifted_multipliers(multipliers)
                 by_step = multipliers.reshape(2, 3)
-                assert problem._warm[0] is guess
                 np.testing.assert_array_equal(
-                    problem._warm[1], np.concatenate([by_step[1:], by_step[-1:]]).ravel())
+                    warm_multipliers, np.concatenate([by_step[1:], by_step[-1:]]).ravel())
             else:
                 guess = problem.shifted_guess(solutions[name])
-                problem._warm = None
-            outcome = problem.solve(guess)
+            outcome = solver.solve(update, guess, multipliers=warm_multipliers)
             assert outcome.success
             if name == "warm":
                 assert outcome.multipliers is not None and outcome.multipliers.shape == (6,)
@@ -242,5 +249,5 @@ def test_the_shifted_guess_of_the_last_solution_carries_its_multipliers_shifted(
             solutions[name] = outcome.solution
         np.testing.assert_allclose(solutions["warm"], solutions["cold"], atol=1e-6)
         # The arm moves as the model predicts but for a push it does not know.
-        a = solutions["warm"][:3] + (np.array([0.0, 3.0, -2.0]) if update >= 4 else 0.0)
+        a = solutions["warm"][:3] + (np.array([0.0, 3.0, -2.0]) if update_number >= 4 else 0.0)
         q, v = q + settings.dt * v + 0.5 * settings.dt ** 2 * a, v + settings.dt * a

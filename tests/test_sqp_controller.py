@@ -18,6 +18,7 @@ from limb_mpc.systems.joint_stops import JointStopsConfig, passive_moment
 from limb_mpc.systems.mpc_policy import solve_with_retries
 from limb_mpc.systems.mpc_problem import MpcProblem
 from limb_mpc.systems.mpc_settings import MpcSettings
+from limb_mpc.systems.mpc_solvers import make_solver
 from limb_mpc.systems.mpc_status import Attempt, SolverStatus
 
 AGREEMENT_RAD = 1e-5
@@ -131,12 +132,13 @@ def test_a_guess_too_far_from_the_dynamics_is_a_failed_attempt_not_infeasible_li
         problem = MpcProblem(arm, MpcSettings(window_steps=5, solver=solver,
                                               tolerance=1e-6 if solver == "sqp" else 1e-10),
                              joint_stops=stops)
-        problem.load(SPATIAL_Q0, np.zeros(7), SPATIAL_QD, np.zeros(7), problem.modelled_forces(0))
+        update = problem.describe(SPATIAL_Q0, np.zeros(7), SPATIAL_QD, np.zeros(7),
+                                  problem.modelled_forces(0))
         initial = np.clip(np.ones(7), arm.tau_lower, arm.tau_upper)
-        first = problem.solve(problem.rollout_guess(initial))
+        first = make_solver(problem).solve(update, update.rollout_guess(initial))
         assert not first.success and not first.infeasible
-        outcomes[solver] = solve_with_retries(problem, problem.rollout_guess(initial), initial,
-                                              relax=True)
+        outcomes[solver] = solve_with_retries(make_solver(problem), update,
+                                              update.rollout_guess(initial), initial, relax=True)
     assert outcomes["sqp"].attempt == outcomes["ipopt"].attempt == Attempt.GRAVITY_RESTART
     np.testing.assert_allclose(outcomes["sqp"].torque, outcomes["ipopt"].torque, atol=1e-6)
 
@@ -198,8 +200,9 @@ def test_per_step_torques_agree_with_snopt(limb, q0):
 
 
 def test_the_consistent_point_is_the_models_rollout_of_the_torques():
-    """MpcProblem.consistent (the SQP's restoration) against the model's forward dynamics
-    stepped by the Taylor steps under the same held torque, on the 7-joint arm past a stop."""
+    """The description's consistent point (the SQP's restoration) against the model's forward
+    dynamics stepped by the Taylor steps under the same held torque, on the 7-joint arm past a
+    stop."""
     arm = ArmParameters.spatial_arm_7dof()
     stops = JointStopsConfig().resolve(arm)
     # Two steps: the stiff stop on the light hand makes longer Taylor rollouts grow without
@@ -207,12 +210,12 @@ def test_the_consistent_point_is_the_models_rollout_of_the_torques():
     problem = MpcProblem(arm, MpcSettings(window_steps=2, solver="sqp"), joint_stops=stops)
     q, v = SPATIAL_Q0.copy(), np.linspace(-0.3, 0.3, 7)
     q[5] = arm.q_upper[5] + 0.03  # the wrist past its stop, the moment of the stop acting
-    problem.load(q, v, SPATIAL_QD, np.zeros(7), problem.modelled_forces(0))
+    update = problem.describe(q, v, SPATIAL_QD, np.zeros(7), problem.modelled_forces(0))
     torque = np.clip(dynamics.gravity(arm, q) + np.linspace(-0.05, 0.05, 7), arm.tau_lower,
                      arm.tau_upper)
-    guess = np.zeros(problem.prog.num_vars())
+    guess = np.zeros(problem.size)
     guess[problem.layout.tau[0]] = torque
-    x = problem.consistent(guess)
+    x = update.consistent(guess)
     np.testing.assert_array_equal(x[problem.layout.tau[0]], torque)
     dt = problem.dt
     for y in range(problem.k):
@@ -220,7 +223,7 @@ def test_the_consistent_point_is_the_models_rollout_of_the_torques():
                                       generalized_force=passive_moment(stops, q, v))
         np.testing.assert_allclose(x[problem.layout.a[y]], a, rtol=1e-9, atol=1e-9)
         q, v = q + dt * v + 0.5 * dt * dt * a, v + dt * a
-    assert np.max(np.abs(problem.residual(x)[0])) < 1e-9
+    assert np.max(np.abs(update.residual(x)[0])) < 1e-9
 
 
 @pytest.mark.parametrize("stops", [False, True])
@@ -251,17 +254,18 @@ def test_curvature_is_the_derivative_of_the_jacobians_transpose_times_the_multip
     q0 = np.clip(rng.normal(size=n), params.q_lower, params.q_upper)
     if stops:  # every joint a few hundredths of a rad past its upper stop, inside the band
         q0 = params.q_upper + rng.uniform(0.005, 0.03, size=n)
-    problem.load(q0, rng.normal(size=n), np.zeros(n), np.zeros(n), problem.modelled_forces(0.0))
-    x = rng.normal(size=problem.prog.num_vars())
+    update = problem.describe(q0, rng.normal(size=n), np.zeros(n), np.zeros(n),
+                              problem.modelled_forces(0.0))
+    x = rng.normal(size=problem.size)
     if stops:  # small accelerations keep the predicted angles in the bands
         x[:k * n] *= 1e-2
-        assert not problem.joint_stops.inside(problem.kernel_rows(x)[:, :n])
+        assert not problem.joint_stops.inside(update.kernel_rows(x)[:, :n])
     multipliers = rng.normal(size=k * n)
-    curvature = problem.curvature(x, multipliers)
+    curvature = update.curvature(x, multipliers)
     step = 1e-6
     expected = np.column_stack([
-        (problem.residual(x + step * e)[1].T @ multipliers
-         - problem.residual(x - step * e)[1].T @ multipliers) / (2 * step)
+        (update.residual(x + step * e)[1].T @ multipliers
+         - update.residual(x - step * e)[1].T @ multipliers) / (2 * step)
         for e in np.eye(len(x))])
     assert np.max(np.abs(expected)) > 1e-6  # not trivially zero
     np.testing.assert_allclose(curvature, expected, atol=1e-5 * np.max(np.abs(expected)))
@@ -315,16 +319,19 @@ def test_sqp_from_python_reports_iterations(limb, q0):
 
 @pytest.mark.parametrize("solver", ["sqp", "snopt"])
 def test_a_torque_box_set_between_updates_binds_every_solver(limb, q0, solver):
-    """Tiring muscles narrow the torque box between updates (``set_torque_limits``): the SQP
-    must read the box at every solve, as SNOPT does through the program."""
+    """Tiring muscles narrow the torque box between updates (the description's torque box):
+    every solver must read the box at every solve, the SQP from the description's bounds,
+    SNOPT through the program it writes them into."""
     problem = MpcProblem(limb, MpcSettings(solver=solver))
-    problem.load(np.asarray(q0), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros((0, 2, 3)))
-    free = problem.solve(problem.rollout_guess(problem.gravity_torque()))
+    solve = make_solver(problem).solve
+    arguments = (np.asarray(q0), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros((0, 2, 3)))
+    update = problem.describe(*arguments)
+    free = solve(update, update.rollout_guess(update.gravity_torque()))
     assert free.success
     lower, upper = np.array(limb.tau_lower) * 0.2, np.array(limb.tau_upper) * 0.2
     assert np.any((free.torque < lower) | (free.torque > upper))  # the narrow box binds
-    problem.set_torque_limits(lower, upper)
-    narrow = problem.solve(problem.rollout_guess(problem.gravity_torque()))
+    update = problem.describe(*arguments, torque_lower=lower, torque_upper=upper)
+    narrow = solve(update, update.rollout_guess(update.gravity_torque()))
     assert narrow.success
     assert np.all(narrow.solution[problem.layout.tau[0]] >= lower - 1e-6)
     assert np.all(narrow.solution[problem.layout.tau[0]] <= upper + 1e-6)

@@ -132,20 +132,23 @@ def test_the_controllers_strength_constraint_is_the_surfaces_with_exact_gradient
 
     from limb_mpc.systems.mpc_problem import MpcProblem
     from limb_mpc.systems.mpc_settings import MpcSettings
+    from limb_mpc.systems.mpc_solvers import NlpSolver
 
     arm = ArmParameters.upper_limb_50th()
     strength = planar_strength(zero=0.3).resolve(arm)
     for mode in ("constant", "per_step"):
         problem = MpcProblem(arm, MpcSettings(window_steps=3, torque_mode=mode),
                              strength=strength)
-        problem.load(np.array([0.2, -1.0, 0.1]), np.array([0.5, -0.8, 2.0]), np.zeros(3),
-                     np.zeros(3), np.zeros((0, 3, 3)))
         capacity = np.array([0.9, 0.8, 0.7, 0.6, 0.5, 0.4])
-        problem.set_strength_capacity(capacity)
-        evaluator = problem.strength_constraint.evaluator()
+        update = problem.describe(np.array([0.2, -1.0, 0.1]), np.array([0.5, -0.8, 2.0]),
+                                  np.zeros(3), np.zeros(3), np.zeros((0, 3, 3)),
+                                  strength_capacity=capacity)
+        solver = NlpSolver(problem)
+        solver.write(update)
+        evaluator = solver.strength_constraint.evaluator()
         rng = np.random.default_rng(7)
         x = rng.uniform(-3, 3, evaluator.num_vars())
-        q, v = problem.predicted_states(x)
+        q, v = update.predicted_states(x)
         expected_upper, expected_lower = [], []
         for y in range(3):
             lower, upper = strength.limits(q[y], v[y])

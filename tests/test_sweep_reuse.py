@@ -78,11 +78,11 @@ def test_points_of_other_starts_run_again_on_one_diagram_and_match_fresh_builds(
 
 
 def test_a_problem_whose_torque_box_tiring_muscles_narrowed_is_handed_on_fresh():
-    """hold_fatigue's aware variant narrows the problem's torque box at every update (today's
-    strength); its unaware variant shares the problem (the same arm, settings and load) and
-    must see the fresh box again, on a diagram of its own and on that diagram run again. The
-    70 N load keeps the torques on the box, so a box left narrowed would change the unaware
-    run."""
+    """hold_fatigue's aware variant narrows the torque box of every update it describes
+    (today's strength); its unaware variant shares the problem (the same arm, settings and
+    load) and must see the fresh box, on a diagram of its own and on that diagram run again.
+    The 70 N load keeps the torques on the box, so a box left narrowed would change the
+    unaware run."""
     load = {"duration": 0.5, "disturbances[0]__magnitude": 70.0}
     aware = _scenario("hold_fatigue", "aware", **load)
     unaware = _scenario("hold_fatigue", "unaware", **load)
@@ -99,12 +99,14 @@ def test_a_problem_whose_torque_box_tiring_muscles_narrowed_is_handed_on_fresh()
     assert parts.reused["diagram"] == 2
 
 
-def test_a_controller_given_a_problem_sets_its_torque_box_back(limb):
+def test_a_controller_given_a_problem_shares_it_as_built(limb):
+    """Nothing an update does stays in a problem (tests/test_mpc.py runs a tired controller and
+    a fresh one on one problem): a controller given one shares it as built, with nothing to set
+    back, and its own solver's program starts from the model's torque box."""
     problem = ModelPredictiveController(limb).problem
-    problem.set_torque_limits(0.5 * np.asarray(limb.tau_lower), 0.5 * np.asarray(limb.tau_upper))
     controller = ModelPredictiveController(limb, problem=problem)
     assert controller.problem is problem
-    for binding in problem.prog.bounding_box_constraints():
+    for binding in controller.solver.prog.bounding_box_constraints():
         np.testing.assert_array_equal(binding.evaluator().lower_bound(), limb.tau_lower)
         np.testing.assert_array_equal(binding.evaluator().upper_bound(), limb.tau_upper)
 
