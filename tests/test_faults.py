@@ -26,7 +26,7 @@ def test_injected_failing_solves_are_survived_and_counted(limb, q0):
     failing = {3, 4, 10}
 
     # A new update is recognised by the bounds of the joint-angle limits changing (the program's
-    # one linear constraint, whose bounds follow the measured state; see MpcProblem); all three
+    # one linear constraint, whose bounds follow the measured state; see NlpSolver); all three
     # attempts of the listed updates fail.
     class CountingSolver:
         def __init__(self):
