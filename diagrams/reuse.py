@@ -1,5 +1,5 @@
 """What a process that simulates many closed loops builds once: the kernels and the controller's
-problem, handed to every diagram built with the same arguments, and whole diagrams, run again
+problem, handed to every diagram built from the same values, and whole diagrams, run again
 from a fresh Context.
 
 A sweep's points mostly share the arm and the controller's settings and differ in the push, the
@@ -9,29 +9,28 @@ sweep_engines`) keeps what building a diagram would otherwise make again for eac
 * the diagram's kernels (:func:`limb_mpc.diagrams.simulation.compile_kernels`: the plant's
   forward dynamics and push Jacobians, the controller's residual, the observer's momentum),
   which would otherwise be looked up in the kernel cache and loaded anew;
-* the controller's :class:`~limb_mpc.systems.mpc_problem.MpcProblem`: its Drake program, the
-  conditioning of its variables, the solver and, for the SQP, the cost's Hessian, the limits'
-  matrix and the condensing read from the program at its first solve.
+* the controller's :class:`~limb_mpc.systems.mpc_problem.MpcProblem`: its Taylor maps, the
+  cost's Hessian, the limits' rows, its residual kernel and, for the SQP, its curvature kernel
+  and the kernel of one whole iteration (each controller builds its own solver on it).
 
 Both are keyed by everything they are built from (:func:`part_key`), so two arguments share a
 part only when they hold the same values (a point whose push the controller models gets a
 problem of its own). Reuse gives the same arrays, to the bit, as building afresh: the kernels
-are functions of their inputs alone, and a problem holds no memory between updates (each loads
-it afresh; the warm start and the held torque live in the Context) except its torque box and
-strength capacity, which the controller sets back when it takes the problem
-(:meth:`~limb_mpc.systems.mpc.ModelPredictiveController.restore_problem`).
+are functions of their inputs alone, and nothing changes a problem once built (each update is
+a description of its own; the warm start and the held torque live in the Context).
 
 A System belongs to one Diagram, so the LeafSystems are built for each diagram, and Drake 1.51
 never frees one written in Python (~0.65 MiB a diagram, limb_mpc.diagrams.pool). Where the
 code allows, the whole diagram is run again instead (:meth:`BuiltParts.diagram`): every value a
-run starts from lives in its Context (tests/test_contexts.py), so a point whose diagram would
-be built from the same arguments, the arm's initial state apart, runs on the diagram of an
-earlier point with a fresh Context holding its own initial state; nothing is built and nothing
-is leaked. That is a sweep of the initial posture, the duration, the integrator's settings or
+run starts from lives in its Context (tests/test_contexts.py), so a point whose closed loop
+(:class:`~limb_mpc.scenarios.closed_loop.ClosedLoop`) differs from an earlier one's only in
+its initial state, duration, integrator or speed bound (:func:`diagram_key`) runs on that
+point's diagram with a fresh Context holding its own initial state; nothing is built and
+nothing is leaked. That is a sweep of the initial posture, the duration, the integrator's settings or
 the speed bound; a sweep of the push, the target, the arm or the controller's settings builds
 a diagram a point (the disturbance source, the desired posture and the systems hold those as
 built), with the kernels and the problem reused as above. With sensing or an observer the
-initial state is one of the diagram's arguments too (they start from it).
+initial state is part of the diagram's key too (they start from it).
 
 The last :data:`KEPT` parts of each kind are kept, so a sweep that alternates variants (one
 problem each) reuses every one of them.
@@ -136,15 +135,8 @@ class BuiltParts:
         """The :class:`~limb_mpc.diagrams.simulation.ArmDiagram` that ``build_diagram(loop)``
         would build (its kernels and problem from this object), or one built before from a loop
         that differs only in what a run's Context holds (:func:`diagram_key`): the caller sets
-        the arm's state in the Context it makes (module docstring). A diagram handed out again
-        has its problem restored as a fresh one
-        (:meth:`~limb_mpc.systems.mpc.ModelPredictiveController.restore_problem`)."""
-        reused = self.reused["diagram"]
-        handles = self._get("diagram", diagram_key(loop),
-                            lambda: build_diagram(loop, parts=self))
-        if self.reused["diagram"] > reused:
-            handles.controller.restore_problem()
-        return handles
+        the arm's state in the Context it makes (module docstring)."""
+        return self._get("diagram", diagram_key(loop), lambda: build_diagram(loop, parts=self))
 
 
 def diagram_key(loop):
