@@ -46,6 +46,7 @@ import numpy as np
 
 from limb_mpc.diagrams.simulation import build_diagram, compile_kernels
 from limb_mpc.systems.mpc_problem import MpcProblem
+from limb_mpc.systems.mpc_solvers import make_solver
 
 __all__ = ["KEPT", "BuiltParts", "diagram_key", "part_key"]
 
@@ -92,7 +93,7 @@ class BuiltParts:
     def __init__(self, kept: int = KEPT):
         self.kept = kept
         self._parts: dict = {"kernels": OrderedDict(), "problem": OrderedDict(),
-                             "diagram": OrderedDict()}
+                             "solver": OrderedDict(), "diagram": OrderedDict()}
         self.built = {kind: 0 for kind in self._parts}
         self.reused = {kind: 0 for kind in self._parts}
 
@@ -130,6 +131,14 @@ class BuiltParts:
         return self._get("problem", arguments, lambda: MpcProblem(
             model, settings, measured, known, residual_evaluator=residual_evaluator,
             joint_stops=joint_stops, strength=strength))
+
+    def solver(self, problem: MpcProblem):
+        """The solver of ``problem`` (:func:`~limb_mpc.systems.mpc_solvers.make_solver`), built
+        once for each problem this object keeps: a SNOPT or IPOPT solver builds its Drake
+        program, which every diagram of the problem can share, solving one description at a
+        time."""
+        return self._get("solver", ("solver-of", id(problem)), lambda: (problem,
+                                                                        make_solver(problem)))[1]
 
     def diagram(self, loop):
         """The :class:`~limb_mpc.diagrams.simulation.ArmDiagram` that ``build_diagram(loop)``

@@ -94,8 +94,9 @@ def build_diagram(loop: ClosedLoop, solver=None, parts=None) -> ArmDiagram:
 
     ``solver`` replaces the controller's solver (any object with ``Solve(prog, initial_guess,
     options)``, to inject faults in tests). ``parts`` (a
-    :class:`limb_mpc.diagrams.reuse.BuiltParts`) hands out the kernels and the controller's
-    problem built by an earlier diagram of the same loop, instead of building them again
+    :class:`limb_mpc.diagrams.reuse.BuiltParts`) hands out the kernels, the controller's
+    problem and its solver built by an earlier diagram of the same loop, instead of building
+    them again
     (:func:`simulate` with ``parts`` runs a whole diagram again where it can).
     """
     arm, model, settings = loop.arm, loop.controller_model, loop.controller
@@ -110,6 +111,7 @@ def build_diagram(loop: ClosedLoop, solver=None, parts=None) -> ArmDiagram:
         problem = None if solver is not None else parts.problem(
             model, settings, source.measured_disturbances, source.known_disturbances,
             compiled.residual, loop.model_joint_stops, loop.strength)
+    problem_solver = None if problem is None else parts.solver(problem)
     fatigue, strength = loop.fatigue, loop.strength
     plant = builder.AddNamedSystem("arm", RecursiveLagrangianArm(
         arm, start, kernels=compiled, joint_stops=loop.joint_stops,
@@ -121,7 +123,7 @@ def build_diagram(loop: ClosedLoop, solver=None, parts=None) -> ArmDiagram:
         known=source.known_disturbances, solver=solver, residual_evaluator=compiled.residual,
         joint_stops=loop.model_joint_stops,
         fatigue_aware=fatigue is not None and fatigue.aware, strength=strength,
-        problem=problem))
+        problem=problem, problem_solver=problem_solver))
     if loop.desired_times is None:
         desired = builder.AddNamedSystem("desired_state", ConstantVectorSource(
             np.concatenate([loop.desired_q, loop.desired_v]).astype(float)))

@@ -61,8 +61,11 @@ class ModelPredictiveController(LeafSystem):
     ``problem`` is the :class:`MpcProblem` it describes every update by and ``solver`` (built
     here, :func:`~limb_mpc.systems.mpc_solvers.make_solver`) what solves the descriptions;
     neither holds anything of an update, so one controller serves any number of Contexts.
-    Passing ``problem`` in shells one already built for the same arguments (a sweep's worker
-    builds one for all its points of the same settings, limb_mpc.diagrams.reuse).
+    Passing ``problem`` in shares one already built for the same arguments (a sweep's worker
+    builds one for all its points of the same settings, limb_mpc.diagrams.reuse), and
+    ``problem_solver`` a solver built for it before (``make_solver(problem)``), which keeps no
+    more of an update than the problem does: what it writes into its program at a solve is the
+    description it is solving.
     ``model`` is the controller's own arm (the plant's by default, so model mismatch can be
     studied). ``solver`` may be any object with ``Solve(prog, initial_guess, options)`` to inject
     faults in tests (run on the program of an
@@ -81,13 +84,13 @@ class ModelPredictiveController(LeafSystem):
                  measured: Sequence[Disturbance] = (), known: Sequence[Disturbance] = (),
                  solver=None, residual_evaluator=None, joint_stops: JointStops | None = None,
                  fatigue_aware: bool = False, strength: Strength | None = None,
-                 problem: MpcProblem | None = None):
+                 problem: MpcProblem | None = None, problem_solver=None):
         super().__init__()
         if problem is None:
             problem = MpcProblem(model, settings, measured, known, residual_evaluator,
                                  joint_stops=joint_stops, strength=strength)
         self.problem = problem
-        self.solver = make_solver(problem, solver)
+        self.solver = problem_solver or make_solver(problem, solver)
         self.joint_stops = joint_stops
         self.model, self.settings = model, problem.settings  # validated by the problem
         settings, n = problem.settings, problem.n

@@ -54,8 +54,8 @@ def test_points_run_on_reused_parts_match_fresh_builds_to_the_bit(solver, varian
     # A's diagram runs again for its second run; B's push needs a diagram of its own.
     assert (parts.built["diagram"], parts.reused["diagram"]) == (2, 1)
     if variant != "known":  # a known push is the problem's: one a point
-        assert parts.built == {"kernels": 1, "problem": 1, "diagram": 2}
-        assert parts.reused == {"kernels": 1, "problem": 1, "diagram": 1}
+        assert parts.built == {"kernels": 1, "problem": 1, "solver": 1, "diagram": 2}
+        assert parts.reused == {"kernels": 1, "problem": 1, "solver": 1, "diagram": 1}
     # The two points really differ, so the comparisons above could fail.
     assert np.max(np.abs(fresh["A"].arrays["q"] - fresh["B"].arrays["q"])) > 1e-3
 
@@ -72,7 +72,7 @@ def test_points_of_other_starts_run_again_on_one_diagram_and_match_fresh_builds(
     for label in ("A", "B", "A"):
         _assert_same_arrays(simulate_scenario(scenarios[label], parts=parts), fresh[label],
                             f"point {label}")
-    assert parts.built == {"kernels": 1, "problem": 1, "diagram": 1}
+    assert parts.built == {"kernels": 1, "problem": 1, "solver": 1, "diagram": 1}
     assert parts.reused["diagram"] == 2
     assert np.max(np.abs(fresh["A"].arrays["q"] - fresh["B"].arrays["q"])) > 0.1
 
