@@ -24,7 +24,8 @@ and the closed loop's real-time factor, measured in one run.
    real-time factor = 5 s / wall time of ``simulate()``, median of ``--runs``.
 
 Prints a table and writes benchmarks/results/mpc.json (``--quick``: mpc_quick.json, one run of
-fewer states: a smoke test, not a measurement). Earlier numbers are in docs/formulation.md.
+fewer states: a smoke test, not a measurement; ``--record``: docs/measurements/mpc.json, where the
+docs' numbers come from).
 """
 
 from __future__ import annotations
@@ -34,7 +35,6 @@ import contextlib
 import ctypes
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -51,9 +51,9 @@ from limb_mpc.systems.arm_parameters import ArmParameters
 from limb_mpc.systems.disturbances import Disturbance
 from limb_mpc.systems.mpc import MpcSettings
 from limb_mpc.systems.mpc_problem import MpcProblem
-from common import print_table  # benchmarks/common.py: the script's own folder is on sys.path
+# benchmarks/common.py: the script's own folder is on sys.path
+from common import add_record_options, machine, print_table, results_path, write_results
 
-RESULTS = Path(__file__).resolve().parent / "results"
 THESIS_Q0 = np.array([1.39623, -0.6108, 0.26179])
 SPATIAL_Q0 = np.array([0.2, 0.2, 0.0, -0.5, 0.0, 0.0, 0.0])
 SPATIAL_QD = np.array([0.6, 0.3, 0.2, -1.2, 0.1, 0.2, 0.0])
@@ -272,6 +272,7 @@ def main() -> None:
     parser.add_argument("--closed-loop", metavar="SOLVER",
                         help="only print Case 1's closed-loop wall times as JSON (real_time_factor"
                              "'s child process)")
+    add_record_options(parser)
     options = parser.parse_args()
     # The thesis's qd = 0 lies beyond joint 2's limit on purpose (docs/formulation.md).
     warnings.simplefilter("ignore", UnreachableTargetWarning)
@@ -279,7 +280,8 @@ def main() -> None:
         print(json.dumps(closed_loop_walls(options.runs, options.closed_loop)))
         return
     runs, count = (1, 6) if options.quick else (options.runs, options.updates)
-    load_start = os.getloadavg()
+    out = {"machine": {**machine(options.conditions), "drake": metadata.version("drake"),
+                       "casadi": metadata.version("casadi")}, "runs": runs, "updates": count}
     rows, table = [], []
     for c in configurations():
         states = recorded_states(c, count)
@@ -310,16 +312,10 @@ def main() -> None:
                 [[solver, f"{np.median(r['wall_s']):.3f}", f"{r['real_time_factor']:.1f}",
                   f"{r['real_time_factor_best']:.1f}", f"{r['real_time_factor_first']:.1f}"]
                  for solver, r in loops.items()])
-    RESULTS.mkdir(exist_ok=True)
-    out = RESULTS / ("mpc_quick.json" if options.quick else "mpc.json")
-    out.write_text(json.dumps({
-        "per_update": rows, "case1_unknown_closed_loop": loop,
-        "case1_unknown_closed_loop_sqp": loops["sqp"],
-        "machine": {"cpus": os.cpu_count(), "load_average_start": list(load_start),
-                    "load_average_end": list(os.getloadavg()), "python": platform.python_version(),
-                    "drake": metadata.version("drake"), "casadi": metadata.version("casadi")}},
-        indent=2) + "\n")
-    print(f"\nwrote {out}")
+    out.update({"per_update": rows, "case1_unknown_closed_loop": loop,
+                "case1_unknown_closed_loop_sqp": loops["sqp"]})
+    write_results(out, results_path("mpc_quick.json" if options.quick else "mpc.json",
+                                    options.record))
 
 
 if __name__ == "__main__":

@@ -1,24 +1,25 @@
 """The disturbance observer's gain against the sensing noise it passes and how fast it senses a push.
 
-    python benchmarks/observer_noise.py
+    python benchmarks/observer_noise.py [--record]
 
 For each gain: (1) the thesis limb resting under the controller with the observer on, its
 sensed state noisy (angle 1e-3 rad, speed 1e-2 rad/s per joint, seeded), no push: the standard
 deviation of the estimate and of the joint angles over 1-3 s; (2) Case 1's unknown 4 N push at
 the elbow, clean sensing: how long after the onset the estimate first holds 95% of the push's
 J^T F on joint 1, and the largest joint-angle offset from 1.0 to 3.0 s against the measured
-variant. Prints a table and writes benchmarks/results/observer_noise.json.
+variant. Prints a table and writes benchmarks/results/observer_noise.json (``--record``:
+docs/measurements/observer_noise.json, where docs/observer.md's table comes from).
 """
 
 from __future__ import annotations
 
-import json
+import argparse
 import warnings
-from pathlib import Path
 
 import numpy as np
 
-from common import print_table  # benchmarks/common.py: the script's own folder is on sys.path
+# benchmarks/common.py: the script's own folder is on sys.path
+from common import add_record_options, machine, print_table, results_path, write_results
 
 from limb_mpc.diagrams.simulation import UnreachableTargetWarning, simulate
 from limb_mpc.scenarios.schema import THESIS_INITIAL_Q
@@ -40,6 +41,10 @@ def push(kind: str) -> Disturbance:
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description="The observer's gain against sensing noise.")
+    add_record_options(parser)
+    options = parser.parse_args()
+    out = {"machine": machine(options.conditions)}
     warnings.simplefilter("ignore", UnreachableTargetWarning)
     q0, v0 = np.array(THESIS_INITIAL_Q), np.zeros(3)
     measured = simulate(LIMB, q0, v0, QD, 3.0, disturbances=[push("measured")])
@@ -69,10 +74,8 @@ def main() -> None:
     print_table("Observer gain vs sensing noise (angle 1e-3 rad, speed 1e-2 rad/s) and vs a push",
                 ["gain 1/s", "estimate std j1 N m", "j2", "j3", "max angle std rad",
                  "95% of the push after s", "max |q - q_measured| 1-3 s"], rows)
-    out = Path(__file__).resolve().parent / "results"
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "observer_noise.json").write_text(json.dumps(results, indent=2) + "\n")
-    print(f"\nwritten {out / 'observer_noise.json'}")
+    out["gains"] = results
+    write_results(out, results_path("observer_noise.json", options.record))
 
 
 if __name__ == "__main__":

@@ -5,20 +5,20 @@ every integrator step to catch a divergence; the callback adds a clock read per 
 every ``PROGRESS_PERIOD_S`` of wall time. This times Case 1's known variant (5 s simulated)
 without a callback, with one at the default period and with one at every step (period 0), the
 runs interleaved so that the machine's load falls on all three alike, and checks that the arrays
-are the same. Writes benchmarks/results/progress.json.
+are the same. Writes benchmarks/results/progress.json (``--record``:
+docs/measurements/progress.json, where the README's numbers come from).
 
-    python benchmarks/progress.py [--repeats 5] [--duration 5.0]
+    python benchmarks/progress.py [--repeats 5] [--duration 5.0] [--record]
 """
 
 import argparse
-import json
 import statistics
 import time
-from pathlib import Path
 
 import numpy as np
 
-from common import print_table  # (run as a script, benchmarks/ is on sys.path)
+# benchmarks/common.py (run as a script, benchmarks/ is on sys.path)
+from common import add_record_options, machine, print_table, results_path, write_results
 from limb_mpc.diagrams import simulation
 from limb_mpc.diagrams.runner import simulate_scenario
 from limb_mpc.scenarios.loading import load_and_validate
@@ -47,7 +47,9 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--duration", type=float, default=5.0)
+    add_record_options(parser)
     args = parser.parse_args(argv)
+    out = {"machine": machine(args.conditions)}
     _, _, checked = load_and_validate("case1", ["known"], [("duration", args.duration)])
     scenario = checked[0][1]
     default_period = simulation.PROGRESS_PERIOD_S
@@ -71,12 +73,9 @@ def main(argv=None) -> None:
              "yes" if same[name] else "NO"] for name in cases]
     print_table(f"case1/known, {args.duration} s simulated, median of {args.repeats}",
                 ["progress", "wall s", "vs none", "calls", "same arrays"], rows)
-    out = Path(__file__).parent / "results" / "progress.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({"duration": args.duration, "repeats": args.repeats,
-                               "wall_s": times, "calls": calls, "same_arrays": same},
-                              indent=2) + "\n")
-    print(f"\nwrote {out}")
+    out.update({"duration": args.duration, "repeats": args.repeats, "wall_s": times,
+                "calls": calls, "same_arrays": same})
+    write_results(out, results_path("progress.json", args.record))
 
 
 if __name__ == "__main__":

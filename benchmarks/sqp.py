@@ -19,14 +19,13 @@ the measures the speed targets are stated in, measured in one run.
 3. A summary: the measures the speed targets are stated in (the targets live with the issue).
 
 Prints the tables and writes benchmarks/results/sqp.json (``--quick``: sqp_quick.json, one run
-of six states: a smoke test, not a measurement).
+of six states: a smoke test, not a measurement; ``--record``: docs/measurements/sqp.json, where
+the docs' numbers come from).
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -37,15 +36,14 @@ from pathlib import Path
 
 import numpy as np
 
-from common import print_table, write_results  # benchmarks/common.py: the script's own folder is on sys.path
+# benchmarks/common.py: the script's own folder is on sys.path
+from common import add_record_options, machine, print_table, results_path, write_results
 from mpc import (CasadiPeer, Ours, c_stdout_silenced, configurations, interleaved,
                  real_time_factor, recorded_states)
 from limb_mpc.diagrams.simulation import UnreachableTargetWarning
 from limb_mpc.systems import sqp
 from limb_mpc.systems.mpc_problem import MpcProblem
 from limb_mpc.systems.mpc_settings import MpcSettings
-
-RESULTS = Path(__file__).resolve().parent / "results"
 
 
 class Sqp(Ours):
@@ -127,11 +125,11 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--updates", type=int, default=40)
     parser.add_argument("--quick", action="store_true")
+    add_record_options(parser)
     options = parser.parse_args()
     warnings.simplefilter("ignore", UnreachableTargetWarning)
     runs, count = (1, 6) if options.quick else (options.runs, options.updates)
-    out = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                       "load_average_start": list(os.getloadavg())}}
+    out = {"machine": machine(options.conditions), "runs": runs, "updates": count}
 
     rows = []
     for c in configurations():
@@ -187,7 +185,8 @@ def main() -> None:
     table = [[name, f"{value:.3f}"] for name, value in summary]
     out["summary"] = [dict(zip(("measure", "value"), row)) for row in table]
     print_table("3. Summary", ["measure", "measured"], table)
-    write_results(out, RESULTS / ("sqp_quick.json" if options.quick else "sqp.json"))
+    write_results(out, results_path("sqp_quick.json" if options.quick else "sqp.json",
+                                    options.record))
 
 
 if __name__ == "__main__":

@@ -26,7 +26,8 @@ spawned workers take to reach their first update.
    function), its wall and CPU time.
 
 Prints the tables and writes benchmarks/results/whole_process.json (``--quick``:
-whole_process_quick.json, one run each: a smoke test, not a measurement).
+whole_process_quick.json, one run each: a smoke test, not a measurement; ``--record``:
+docs/measurements/whole_process.json, where the docs' numbers come from).
 """
 
 from __future__ import annotations
@@ -34,7 +35,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import statistics
 import subprocess
@@ -45,10 +45,10 @@ from pathlib import Path
 
 import numpy as np
 
-from common import print_table, write_results  # benchmarks/common.py: the script's own folder is on sys.path
+# benchmarks/common.py: the script's own folder is on sys.path
+from common import add_record_options, machine, print_table, results_path, write_results
 
 HERE = Path(__file__).resolve().parent
-RESULTS = HERE / "results"
 LIMB_MPC = str(Path(sys.executable).with_name("limb-mpc"))
 CASE1_UNKNOWN = [LIMB_MPC, "run", "case1", "--variant", "unknown", "--jobs", "1"]
 COMMANDS = {
@@ -178,10 +178,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description="The whole process, ours beside CasADi.")
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--quick", action="store_true")
+    add_record_options(parser)
     options = parser.parse_args()
     runs = 1 if options.quick else options.runs
-    out = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                       "load_average_start": list(os.getloadavg())}, "runs": runs}
+    out = {"machine": machine(options.conditions), "runs": runs}
     with tempfile.TemporaryDirectory() as temporary:
         folder = Path(temporary)
         samples = whole_process(runs, folder)
@@ -217,8 +217,8 @@ def main() -> None:
     print(f"   a fresh interpreter importing what a spawned worker imports before its job: "
           f"{out['worker_imports']['median_wall_s']:.2f} s wall, "
           f"{out['worker_imports']['median_cpu_s']:.2f} s CPU")
-    write_results(out, RESULTS / ("whole_process_quick.json" if options.quick
-                                  else "whole_process.json"))
+    write_results(out, results_path("whole_process_quick.json" if options.quick
+                                    else "whole_process.json", options.record))
 
 
 if __name__ == "__main__":
