@@ -15,6 +15,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 MEASUREMENTS = ROOT / "docs" / "measurements"
+# What a measurement measures: a change here, uncommitted, marks the commit it records dirty.
+CODE = ("systems", "scenarios", "diagrams", "limb_mpc", "benchmarks", "pyproject.toml")
 
 
 def print_table(title: str, header: list[str], rows: list[list]) -> None:
@@ -40,8 +42,9 @@ def add_record_options(parser) -> None:
 
 def machine(conditions: str = "") -> dict:
     """What the numbers were measured on and of: the machine, the UTC date, the checkout's
-    commit (with ``+dirty`` when it has uncommitted changes), the load average at the start
-    and the conditions in words. ``write_results`` adds the load average at the end."""
+    commit (with ``+dirty`` when the measured code, the package or the benchmarks, has
+    uncommitted changes; the docs' do not change a number), the load average at the start and
+    the conditions in words. ``write_results`` adds the load average at the end."""
     def git(*args: str) -> str:
         try:
             return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True,
@@ -49,7 +52,7 @@ def machine(conditions: str = "") -> dict:
         except (OSError, subprocess.CalledProcessError):
             return ""
     commit = git("rev-parse", "--short", "HEAD") or "unknown"
-    if git("status", "--porcelain", "--untracked-files=no"):
+    if git("status", "--porcelain", "--untracked-files=no", "--", *CODE):
         commit += "+dirty"
     return {"python": platform.python_version(), "cpus": os.cpu_count(),
             "platform": platform.platform(),
