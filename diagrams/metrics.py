@@ -379,7 +379,8 @@ def variant_metrics(arrays: dict, wall_time_s: float) -> dict:
     time rounded to the nanosecond; an arm still
     swinging by more than the band at the end has not settled (``None``). Against qd itself it would be undefined for every
     thesis case: qd_2 = 0 lies beyond joint 2's limit, and the torque penalty W3 leaves joint 1
-    ~0.03 rad short of qd_1 = 0 even undisturbed; the angle errors above show those offsets.
+    short of qd_1 = 0 even undisturbed (docs/reproduction.md); the angle errors above show
+    those offsets.
     """
     t, q, qd, tau = arrays["t"], arrays["q"], arrays["qd"], arrays["tau"]
     solver = solver_statistics(arrays["solver_status"])

@@ -191,7 +191,8 @@ def _new_figure(rows: int, title: str, columns: int = 1, count: int | None = Non
     (all by default), taken down each column in turn, are returned and any others hidden."""
     per_row = 2.1 if rows <= 4 else 1.6
     # A fixed layout (margins in inches, set in _finish): constrained layout measures every
-    # tick label to place the axes, half of a figure's drawing time.
+    # tick label to place the axes, a large share of a figure's drawing time
+    # (docs/performance.md, "Measured for a design choice").
     figure = Figure(figsize=(8.0 if columns == 1 else 13.0, 1.5 + per_row * rows))
     FigureCanvasAgg(figure)
     grid = figure.subplots(rows, columns, sharex=True, squeeze=False)
@@ -242,8 +243,8 @@ def _fixed_margins(figure: Figure, bottom_in: float) -> None:
 
 
 def _save(figure: Figure, path: Path, dpi: int) -> None:
-    """PNG at zlib level 1: the default level 6 spends a third of the drawing time compressing,
-    for files 10-20% smaller."""
+    """PNG at zlib level 1: the default level 6 spends much of the drawing time compressing,
+    for files little smaller (docs/performance.md, "Measured for a design choice")."""
     figure.savefig(path, dpi=dpi, pil_kwargs={"compress_level": 1})
 
 

@@ -3,12 +3,12 @@
 Workers are spawned (no fork of a process that holds Drake's threads), hold the stop signals so
 that a Ctrl-C reaches the main process alone (:mod:`limb_mpc.diagrams.stopping`), die with it,
 and are replaced every :data:`WORKER_TASKS` jobs: in Drake 1.51 a LeafSystem written in Python
-is never freed (drake issues #22515, #24162: ports and callbacks pin it through C++), about
-0.65 MiB a simulated variant whatever its length (the diagram's systems; the kernels and the
+is never freed (drake issues #22515, #24162: ports and callbacks pin it through C++), the
+same for a simulated variant whatever its length (the diagram's systems; the kernels and the
 controller's problem are built once, limb_mpc.diagrams.reuse), so a fresh worker now and then
-keeps a long sweep's memory bounded (256 jobs: ~170 MiB over the ~100 MiB of a worker that has
-run one) while its start-up (imports and the first job's parts, ~0.6 s of CPU) is paid once per
-256 jobs, about 2 ms a job. The workers
+keeps a long sweep's memory bounded while its start-up (imports and the first job's parts) is
+spread over many jobs (the memory and start-up measured: docs/performance.md, "Last
+measured"). The workers
 are replaced a pool at a time, a fresh pool for each ``workers * WORKER_TASKS`` jobs: Python
 3.11's own ``max_tasks_per_child`` replaces them one by one, but its pool hangs for good once
 the first workers retire (CPython gh-115634; 20 jobs on 2 workers of 2 jobs each stop after

@@ -24,8 +24,9 @@ that died): such a job is not recorded, and a rerun runs it again.
   for (:func:`run_batch`, which hands it the pickled jobs in a file), so the memory Drake never
   frees is returned to the system after every batch and a Dask worker stays the size of an
   idle one, however long the sweep; a lost batch costs at most that many points, which a rerun
-  runs again. Each batch pays a process's start-up (imports, ~2 s): short sweeps run faster on
-  the local pool. At most two batches a worker thread wait on the cluster at once.
+  runs again. Each batch pays a process's start-up (its imports, docs/performance.md): short
+  sweeps run faster on the local pool. At most two batches a worker thread wait on the cluster
+  at once.
 """
 
 import contextlib
@@ -91,7 +92,7 @@ def run_job(job: dict) -> dict:
 
 def run_batch(jobs: list) -> list:
     """:func:`run_job` on each job, in a fresh Python process that is gone when this returns
-    (with it, the ~0.65 MiB a point that Drake never frees). The records come back through a
+    (with it, the memory a point leaves that Drake never frees). The records come back through a
     file, as the child's standard output carries the solvers' chatter; the child dies with this
     process. A child that dies returns no records: the batch is lost, raised as RuntimeError."""
     with tempfile.TemporaryDirectory(prefix="limb-mpc-batch-") as folder:

@@ -61,8 +61,8 @@ class RecursiveLagrangianArm(LeafSystem):
     takes, acting after the port's: a diagram whose pushes are functions of time alone
     (:meth:`~limb_mpc.systems.disturbances.DisturbanceSource.applied_forces`, which
     ``build_diagram`` passes) hands them over here, because the integrator evaluates the
-    derivatives at ~750 stages per simulated second and an abstract port costs a few
-    microseconds at each, about a third of the whole call.
+    derivatives at every stage and an abstract port's evaluation is a large share of each call
+    (docs/performance.md, "Measured for a design choice").
     """
 
     def __init__(self, params: ArmParameters, initial_state=None,
@@ -100,7 +100,7 @@ class RecursiveLagrangianArm(LeafSystem):
         return x[:n], x[n:]
 
     def DoCalcTimeDerivatives(self, context, derivatives):
-        # Called at every integrator stage (~37 times per controller step): one state copy,
+        # Called at every integrator stage (dozens per controller step): one state copy,
         # reused in place for [v, vdot], and each optional port evaluated only if it has a value.
         x = context.get_continuous_state_vector().CopyToVector()
         n = self._num_joints
@@ -121,7 +121,7 @@ class RecursiveLagrangianArm(LeafSystem):
             if jacobian is None:
                 unexpected.append(point_force)
             else:
-                # ndarray.dot: the same product as @ at half its dispatch cost.
+                # ndarray.dot: the same product as @ with less dispatch (docs/performance.md).
                 force = force + jacobian(q, point_force.point).T.dot(point_force.force)
         if unexpected:
             force = force + dynamics.generalized_force(self.params, q, unexpected)

@@ -117,7 +117,8 @@ class JointStops:
 
     def __post_init__(self):
         # Plain floats for the test the plant runs at every integrator stage: a loop over a few
-        # joints in Python costs a tenth of numpy's reductions on arrays this small.
+        # joints in Python is cheaper than numpy's reductions on arrays this small
+        # (docs/performance.md, "Measured for a design choice").
         object.__setattr__(self, "_limits", list(zip(np.asarray(self.q_lower, float).tolist(),
                                                      np.asarray(self.q_upper, float).tolist())))
 

@@ -101,8 +101,8 @@ class SensedState(LeafSystem):
         if draw is None:
             # A function of the period alone, kept for the last two periods: an observer reads
             # the sensed state at every integrator stage, whose steps go back and forth across
-            # a period's end (a rejected step, the update at the end), and a generator costs
-            # ~10 us to seed.
+            # a period's end (a rejected step, the update at the end), and seeding a generator
+            # costs more than its draws (docs/performance.md, "Measured for a design choice").
             if len(self._draws) == 2:
                 del self._draws[next(iter(self._draws))]
             draw = self._draws[period] = (
