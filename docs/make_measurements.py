@@ -144,7 +144,10 @@ def real_time_cell(loop: dict) -> str:
 
 
 def whole_process_cell(data: dict, name: str) -> str:
-    return f"{data['whole_process'][name]['median_wall_s']:.2g}"
+    """Wall and CPU seconds: on a loaded machine the wall time waits for the other processes,
+    the CPU time much less."""
+    run = data["whole_process"][name]
+    return f"{run['median_wall_s']:.1f} ({run['median_cpu_s']:.1f})"
 
 
 def closed_loop_table(mpc: dict, whole: dict) -> str:
@@ -152,10 +155,10 @@ def closed_loop_table(mpc: dict, whole: dict) -> str:
     rows = [["Case 1 `unknown`'s 5 s closed loop, times faster than real time",
              real_time_cell(mpc["case1_unknown_closed_loop"]),
              real_time_cell(mpc["case1_unknown_closed_loop_sqp"]), "-"],
-            ["`limb-mpc run case1 --variant unknown --jobs 1`, s",
+            ["`limb-mpc run case1 --variant unknown --jobs 1`, wall (CPU) s",
              whole_process_cell(whole, "ours snopt"), whole_process_cell(whole, "ours sqp"),
              whole_process_cell(whole, "casadi script")],
-            ["the same with `--no-figures`, s",
+            ["the same with `--no-figures`, wall (CPU) s",
              whole_process_cell(whole, "ours snopt --no-figures"),
              whole_process_cell(whole, "ours sqp --no-figures"),
              whole_process_cell(whole, "casadi script --no-figures")]]
@@ -195,7 +198,8 @@ MEASURES = {
     "whole_process.provenance": (("whole_process",),
                                  lambda d: provenance("whole_process", d["whole_process"])),
     "whole_process.worker_start_s": from_one(
-        "whole_process", lambda d: f"{d['worker_imports']['median_wall_s']:.1f} s"),
+        "whole_process", lambda d: (f"{d['worker_imports']['median_wall_s']:.1f} s of wall time, "
+                                    f"{d['worker_imports']['median_cpu_s']:.2f} s of CPU")),
     "closed_loop_table": (("mpc", "whole_process"),
                           lambda d: closed_loop_table(d["mpc"], d["whole_process"])),
     "progress.provenance": (("progress",), lambda d: provenance("progress", d["progress"])),

@@ -16,6 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def _generator():
     spec = importlib.util.spec_from_file_location("make_measurements",
                                                   ROOT / "docs" / "make_measurements.py")
+    assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
