@@ -139,8 +139,12 @@ def states(data: dict) -> str:
     return str(data["updates"])
 
 
+def times(x: float) -> str:
+    return f"{x:.1f}" if x < 10 else f"{x:.0f}"
+
+
 def real_time_cell(loop: dict) -> str:
-    return f"{loop['real_time_factor']:.0f} (best {loop['real_time_factor_best']:.0f})"
+    return f"{times(loop['real_time_factor'])} (best {times(loop['real_time_factor_best'])})"
 
 
 def whole_process_cell(data: dict, name: str) -> str:
