@@ -20,7 +20,7 @@ are functions of their inputs alone, and nothing changes a problem once built (e
 a description of its own; the warm start and the held torque live in the Context).
 
 A System belongs to one Diagram, so the LeafSystems are built for each diagram, and Drake 1.51
-never frees one written in Python (~0.65 MiB a diagram, limb_mpc.diagrams.pool). Where the
+never frees one written in Python (docs/performance.md has what a diagram leaves). Where the
 code allows, the whole diagram is run again instead (:meth:`BuiltParts.diagram`): every value a
 run starts from lives in its Context (tests/test_contexts.py), so a point whose closed loop
 (:class:`~limb_mpc.scenarios.closed_loop.ClosedLoop`) differs from an earlier one's only in

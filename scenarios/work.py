@@ -34,9 +34,10 @@ integrator steps          max(20 000, 100 * duration / simulator.max_step_size)
 wall time (s)             60 + 1 per controller update + the paced wall time
 ========================  =====================================================================
 
-The bundled runs take 2 to 20 times the estimate (Case 1 about 2.4, the quick action's stiff
-loop about 20), so a run past 100 times it is crawling, not working; a controller update takes
-milliseconds, so a second per update is a run that is stuck.
+The bundled runs take a few to a few tens of times the estimate (the stiffest, the quick
+action's loop, the most; docs/performance.md), so a run past 100 times it is crawling, not
+working; a controller update takes milliseconds, so a second per update is a run that is
+stuck.
 The budget is not lifted by ``--force``: it bounds the run the caps let through.
 """
 

@@ -65,9 +65,9 @@ __all__ = ["MpcProblem", "ProblemDescription", "ProgramLayout"]
 
 # The largest window (k n accelerations) whose SQP iteration is generated as one kernel
 # (systems.condensed_step). Its code grows with the window and the arm (each step's residual
-# derivatives): on the thesis arm at k = 10 (30) it builds in ~18 s and runs in ~35 us; on the
-# 7-joint arm at k = 5 (35) it takes ~90 s to build and ~0.6 ms a call, no less than the
-# generic iteration's own kernel calls (docs/formulation.md, "The SQP path").
+# derivatives): past this bound its build takes minutes and a call costs no less than the
+# generic iteration's own kernel calls (the build and call times: docs/formulation.md, "The SQP
+# path").
 CONDENSED_KERNEL_MAX_ACCELERATIONS = 30
 
 
@@ -372,7 +372,7 @@ class MpcProblem:
         self.residual_evaluator = evaluator
         # The SQP's curvature kernel, where the residual's is compiled (the differences of the
         # residual's Jacobian otherwise): one exact row per step where the differences take
-        # 2 n + 1 rows of the Jacobian (on the 7-joint arm at k = 5, 0.13 ms for 0.54 ms).
+        # 2 n + 1 rows of the Jacobian (the two timed: docs/performance.md).
         self.curvature_evaluator = None
         if self.settings.solver == "sqp" and evaluator.backend == "compiled":
             curvature = kernels.ResidualCurvatureEvaluator(model, links, points)

@@ -286,8 +286,8 @@ def solve(problem: SqpProblem, x0: np.ndarray, qp: QpSolver, tolerance: float = 
         gradient = H @ x + g
         B = H
         if problem.curvature is not None and multipliers is not None:
-            # Refreshed every iteration: held from the first, the thesis arm at k = 10 needs
-            # 13 iterations (median) where the exact one needs 5.
+            # Refreshed every iteration: held from the first, the step is no longer Newton's
+            # and takes more than twice the iterations (docs/performance.md).
             B = H + problem.curvature(x, multipliers)
         d, qp_status, multipliers = _step(problem, condensing, x, B, gradient, r, J, qp)
         if d is None and B is not H:
