@@ -115,7 +115,7 @@ def _bad_input_kinds() -> tuple[type, ...]:
     are looked up among the imported ones: an error of a module never imported was not raised."""
     kinds = [_UsageError, ScenarioError]
     for module, name in (("limb_mpc.diagrams.run_folder", "RunFolderError"),
-                         ("limb_mpc.systems.kernels", "KernelEnvironmentError")):
+                         ("limb_mpc.systems.kernel_build", "KernelEnvironmentError")):
         if module in sys.modules:
             kinds.append(getattr(sys.modules[module], name))
     return tuple(kinds)

@@ -1,5 +1,6 @@
-"""The two jobs ``systems.kernels`` hands to a child process, run as a script (standard library
-only, so it starts in milliseconds):
+"""The two jobs ``systems.kernel_build`` hands to a child process, run as a script (standard
+library only, so it starts at once); ``kernel_build`` imports it only for its path and
+:func:`kill_group`. It is the build side of the kernels' seam and imports no limb_mpc module.
 
     python -I kernel_child.py run TIMEOUT_S PARENT_PID FOLDER -- COMMAND...
     python -I kernel_child.py check PARENT_PID < request.json

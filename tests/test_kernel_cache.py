@@ -1,11 +1,14 @@
-"""Specification of the compiled-kernel cache under hostile conditions (systems.kernels): a
-damaged, truncated, foreign or wrong-kind library is found without loading it into the run,
-removed and rebuilt once; a compiler that hangs, lies or is stopped leaves nothing behind and the
-run goes on in numpy with one notice; a cache folder that cannot be used is replaced by a private
-one; the environment is checked before a run; the cache stays bounded. Every compiled answer is
-checked against the numpy recursion."""
+"""Specification of the compiled-kernel cache under hostile conditions (systems.kernel_build,
+driven through the evaluators of systems.kernels): a damaged, truncated, foreign or wrong-kind
+library is found without loading it into the run, removed and rebuilt once; a compiler that
+hangs, lies or is stopped leaves nothing behind and the run goes on in numpy with one notice; a
+cache folder that cannot be used is replaced by a private one; the environment is checked before
+a run; the cache stays bounded; the key changes with every file the generated code depends on,
+and the build side imports nothing of the evaluators. Every compiled answer is checked against
+the numpy recursion."""
 
 import ast
+import dataclasses
 import os
 import shutil
 import signal
@@ -19,10 +22,10 @@ import numpy as np
 import pytest
 
 from limb_mpc import cli
-from limb_mpc.systems import kernels
+from limb_mpc.systems import kernel_build, kernels
 from limb_mpc.systems.arm_parameters import ArmParameters
 
-pytestmark = pytest.mark.skipif(kernels.compiler_available() is None,
+pytestmark = pytest.mark.skipif(kernel_build.compiler_available() is None,
                                 reason="the compiled backend needs a C compiler")
 
 LIMB = ArmParameters.upper_limb_50th()
@@ -44,7 +47,7 @@ def reset(monkeypatch):
     """Forget what this process loaded and noticed, as a new process would."""
     for name, value in (("_NOTICES", set()), ("_BROKEN_COMPILERS", {}), ("_IDENTITIES", {}),
                         ("_LOADED", {}), ("_FOLDERS", {}), ("_PRIVATE", [])):
-        monkeypatch.setattr(kernels, name, value)
+        monkeypatch.setattr(kernel_build, name, value)
 
 
 def residual(backend=None):
@@ -109,12 +112,13 @@ DAMAGES = {
 def test_a_damaged_cached_library_is_rebuilt_with_one_notice(cache, monkeypatch, damage):
     path = built_library(monkeypatch)
     replace_file(path, DAMAGES[damage](path.read_bytes()))
-    with pytest.warns(kernels.KernelWarning, match="removed and built again") as notices:
+    with pytest.warns(kernel_build.KernelWarning, match="removed and built again") as notices:
         evaluator = residual()
     assert len(notices) == 1 and path.name in str(notices[0].message)
     assert evaluator.backend == "compiled"
     assert_right(evaluator)
-    assert kernels._sha256(path) == kernels._checksum_path(path).read_text().split()[0]
+    assert kernel_build._sha256(path) == \
+        kernel_build._checksum_path(path).read_text().split()[0]
 
 
 @pytest.mark.parametrize("with_checksum", [False, True])
@@ -127,9 +131,10 @@ def test_another_kernels_library_under_a_kernels_name_is_refused_and_rebuilt(
     reset(monkeypatch)
     replace_file(path, other.read_bytes())
     if with_checksum:
-        replace_file(kernels._checksum_path(path), kernels._checksum_path(other).read_bytes()
+        replace_file(kernel_build._checksum_path(path),
+                     kernel_build._checksum_path(other).read_bytes()
                      .replace(other.name.encode(), path.name.encode()))
-    with pytest.warns(kernels.KernelWarning, match="another kernel"):
+    with pytest.warns(kernel_build.KernelWarning, match="another kernel"):
         evaluator = residual()
     assert evaluator.backend == "compiled"
     assert_right(evaluator)
@@ -139,8 +144,9 @@ def test_a_library_with_the_right_signature_and_wrong_answers_fails_the_known_an
         cache, monkeypatch):
     good = built_library(monkeypatch)
     evaluator = kernels.ResidualEvaluator(LIMB, (1,), (POINT,), "numpy")
-    key = kernels._cache_key(evaluator, kernels.compiler_command())
-    head, tail = kernels._source(evaluator, key).rsplit("return 0;", 1)  # the batch driver's
+    recipe = evaluator.recipe()
+    key = kernel_build._cache_key(recipe, kernel_build.compiler_command())
+    head, tail = kernel_build._source(recipe, key).rsplit("return 0;", 1)  # the batch driver's
     source = head + "out0[0] += 1.0; return 0;" + tail
     build = good.parent.parent / "lying"
     build.mkdir()
@@ -148,7 +154,7 @@ def test_a_library_with_the_right_signature_and_wrong_answers_fails_the_known_an
     subprocess.run(["cc", "-O1", "-shared", "-fPIC", "-std=c99", "-o", str(build / "k.so"),
                     str(build / "k.c"), "-lm"], check=True)
     replace_file(good, (build / "k.so").read_bytes())
-    with pytest.warns(kernels.KernelWarning, match="known-answer test"):
+    with pytest.warns(kernel_build.KernelWarning, match="known-answer test"):
         healed = residual()
     assert_right(healed)
 
@@ -189,7 +195,7 @@ def test_a_hanging_compiler_is_killed_at_the_timeout_and_the_run_goes_on_in_nump
     monkeypatch.setenv("CC", str(fake_compiler(
         tmp_path, f'echo run >> "{runs}"; sleep {marker} & sleep {marker}')))
     monkeypatch.setenv("LIMB_MPC_COMPILE_TIMEOUT", "1")
-    with pytest.warns(kernels.KernelWarning, match="took more than 1 s") as notices:
+    with pytest.warns(kernel_build.KernelWarning, match="took more than 1 s") as notices:
         evaluators = kernels.compile_for(LIMB, [(1, POINT)], modelled=[(1, POINT)])
     assert runs.read_text().split() == ["run"]  # one timeout: the compiler is not tried again
     assert len(notices) == 1
@@ -206,7 +212,7 @@ def test_a_lying_compiler_never_puts_its_library_in_the_cache(cache, tmp_path, m
     body = 'while [ $# -gt 0 ]; do if [ "$1" = -o ]; then printf "\\177ELFbroken" > "$2"; fi; ' \
            'shift; done; exit 0'
     monkeypatch.setenv("CC", str(fake_compiler(tmp_path, body)))
-    with pytest.warns(kernels.KernelWarning, match="built .*numpy") as notices:
+    with pytest.warns(kernel_build.KernelWarning, match="built .*numpy") as notices:
         evaluator = residual()
     assert len(notices) == 1
     assert evaluator.backend == "numpy"
@@ -219,7 +225,7 @@ def test_a_lying_compiler_never_puts_its_library_in_the_cache(cache, tmp_path, m
 
 def test_a_failing_compiler_gives_numpy_with_one_notice_naming_it(cache, tmp_path, monkeypatch):
     monkeypatch.setenv("CC", str(fake_compiler(tmp_path, "echo 'fatal: no' >&2; exit 1")))
-    with pytest.warns(kernels.KernelWarning, match="fake-cc failed .*fatal: no") as notices:
+    with pytest.warns(kernel_build.KernelWarning, match="fake-cc failed .*fatal: no") as notices:
         evaluators = kernels.compile_for(LIMB, [(1, POINT)], modelled=[(1, POINT)],
                                          observer=True)
     assert len(notices) == 1
@@ -244,12 +250,12 @@ def test_a_cache_folder_that_cannot_be_used_gives_a_private_cache_with_one_notic
     """A path under a regular file is unwritable even for root: the read-only cache too."""
     folder = cache_problems(tmp_path)[problem]
     monkeypatch.setenv("LIMB_MPC_CACHE", str(folder))
-    with pytest.warns(kernels.KernelWarning, match="private temporary cache") as notices:
+    with pytest.warns(kernel_build.KernelWarning, match="private temporary cache") as notices:
         evaluators = kernels.compile_for(LIMB, [(1, POINT)], modelled=[(1, POINT)])
     assert len(notices) == 1 and str(folder) in str(notices[0].message)
     assert evaluators.residual.backend == "compiled"
     assert_right(evaluators.residual)
-    private = kernels._PRIVATE[0]
+    private = kernel_build._PRIVATE[0]
     assert evaluators.residual._library.path.parent == private
 
 
@@ -257,7 +263,7 @@ def test_an_empty_folder_where_a_library_should_be_is_replaced(cache, monkeypatc
     path = built_library(monkeypatch)
     path.unlink()
     path.mkdir()
-    with pytest.warns(kernels.KernelWarning, match="not a regular file"):
+    with pytest.warns(kernel_build.KernelWarning, match="not a regular file"):
         evaluator = residual()
     assert path.is_file() and evaluator.backend == "compiled"
     assert_right(evaluator)
@@ -268,10 +274,10 @@ def test_a_full_folder_where_a_library_should_be_gives_a_private_cache(cache, mo
     path.unlink()
     path.mkdir()
     (path / "something").write_text("a user's file")
-    with pytest.warns(kernels.KernelWarning, match="cannot be removed"):
+    with pytest.warns(kernel_build.KernelWarning, match="cannot be removed"):
         evaluator = residual()
     assert (path / "something").read_text() == "a user's file"
-    assert evaluator._library.path.parent == kernels._PRIVATE[0]
+    assert evaluator._library.path.parent == kernel_build._PRIVATE[0]
     assert_right(evaluator)
 
 
@@ -348,7 +354,7 @@ def test_a_compiler_with_flags_is_honoured_and_keyed_apart(cache, monkeypatch):
     plain = residual("compiled")._library.path
     monkeypatch.setenv("CC", "gcc -O0")
     reset(monkeypatch)
-    assert kernels.compiler_command() == [shutil.which("gcc"), "-O0"]
+    assert kernel_build.compiler_command() == [shutil.which("gcc"), "-O0"]
     unoptimised = residual("compiled")
     assert unoptimised._library.path != plain
     assert_right(unoptimised)
@@ -380,7 +386,8 @@ def test_pushes_at_many_points_of_a_link_share_one_library(cache):
 
 def test_a_warm_cache_loads_its_libraries_without_importing_casadi(cache):
     """CasADi generates a kernel's code and nothing else: a process whose every library is in
-    the cache never imports it (its import alone costs a run ~0.2 s)."""
+    the cache never imports it (its import costs a run's start more than loading every library:
+    docs/formulation.md, "The compiled kernels")."""
     point = (-0.1, 0.0, 0.0)
     code = ("import sys\n"
             "from limb_mpc.systems import kernels\n"
@@ -405,31 +412,76 @@ def test_the_cache_is_trimmed_to_its_size_least_recently_used_first(cache, monke
     fresh = cache / ".build-in-progress"
     fresh.mkdir()
     limit = second.stat().st_size + first.stat().st_size // 2
-    monkeypatch.setattr(kernels, "CACHE_LIMIT_BYTES", limit)
+    monkeypatch.setattr(kernel_build, "CACHE_LIMIT_BYTES", limit)
     third = kernels.PointJacobianEvaluator(LIMB, 2, "compiled")._library.path
     # Over the limit: the least recently used (first) goes, the one just built never.
-    assert not first.exists() and not kernels._checksum_path(first).exists()
+    assert not first.exists() and not kernel_build._checksum_path(first).exists()
     assert third.exists()
     assert not stale.exists() and fresh.exists()
 
 
+def limb_mpc_imports(path: Path) -> list[tuple[str, set[str]]]:
+    """Each limb_mpc import of the source ``path``: the module and, per imported name, the
+    stems it may be (the module's last part, or the name for a module of a package)."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("limb_mpc"):
+            found += [(f"{node.module} {alias.name}",
+                       {node.module.rsplit(".", 1)[-1], alias.name}) for alias in node.names]
+        elif isinstance(node, ast.Import):
+            found += [(alias.name, {alias.name.rsplit(".", 1)[-1]}) for alias in node.names
+                      if alias.name.startswith("limb_mpc")]
+    return found
+
+
+def key_sources(recipe) -> tuple[Path, ...]:
+    return tuple(recipe.sources) + kernel_build.BUILD_SOURCES
+
+
 def test_the_cache_key_covers_every_module_the_generated_code_is_derived_from():
-    """The generator's sources import no limb_mpc module outside GENERATOR_SOURCES, so an edit
-    anywhere the generated C depends on gives a new key."""
-    here = Path(kernels.__file__).parent
-    for name in kernels.GENERATOR_SOURCES:
-        tree = ast.parse((here / name).read_text())
-        for node in ast.walk(tree):
-            modules = ([node.module or ""] if isinstance(node, ast.ImportFrom)
-                       else [alias.name for alias in node.names]
-                       if isinstance(node, ast.Import) else [])
-            for module in modules:
-                if module.startswith("limb_mpc"):
-                    names = ([alias.name for alias in node.names]
-                             if isinstance(node, ast.ImportFrom) else [])
-                    stems = {module.rsplit(".", 1)[-1], *names}
-                    assert stems & {source[:-3] for source in kernels.GENERATOR_SOURCES}, \
-                        f"{name} imports {module} {names}, not in GENERATOR_SOURCES"
+    """The generator's and the builder's sources import no limb_mpc module outside the key's
+    sources, so an edit anywhere the generated C (or its check and loading) depends on gives a
+    new key."""
+    sources = key_sources(residual("numpy").recipe())
+    stems = {path.stem for path in sources}
+    assert stems >= {"dynamics", "arm_parameters", "kernels", "kernel_build", "kernel_child"}
+    for path in sources:
+        for module, candidates in limb_mpc_imports(path):
+            assert candidates & stems, f"{path.name} imports {module}, not a source of the key"
+
+
+def test_the_build_side_imports_nothing_of_the_evaluators():
+    """The seam runs one way: kernel_build and its child import no limb_mpc module but the
+    child."""
+    for path in kernel_build.BUILD_SOURCES:
+        for module, candidates in limb_mpc_imports(path):
+            assert candidates & {"kernel_child"}, f"{path.name} imports {module}"
+
+
+def test_an_edit_of_any_file_the_key_covers_changes_the_key(tmp_path, monkeypatch):
+    """The key hashes the bytes of every source: a copy of them gives the same key, a copy with
+    one file edited another, for each file (the residual kernel's, as every kernel's)."""
+    recipe = residual("numpy").recipe()
+    command = kernel_build.compiler_command()
+    build_sources = kernel_build.BUILD_SOURCES
+
+    def key_with_sources_copied(edited: str | None) -> str:
+        folder = tmp_path / f"edited-{edited}"
+        folder.mkdir()
+        for path in key_sources(recipe):
+            text = path.read_bytes() + (b"\n# an edit\n" if path.name == edited else b"")
+            (folder / path.name).write_bytes(text)
+        monkeypatch.setattr(kernel_build, "BUILD_SOURCES",
+                            tuple(folder / path.name for path in build_sources))
+        copied = dataclasses.replace(recipe, sources=tuple(folder / path.name
+                                                           for path in recipe.sources))
+        return kernel_build._cache_key(copied, command)
+
+    unedited = key_with_sources_copied(None)
+    monkeypatch.setattr(kernel_build, "BUILD_SOURCES", build_sources)
+    assert unedited == kernel_build._cache_key(recipe, command)
+    for path in key_sources(recipe):
+        assert key_with_sources_copied(path.name) != unedited, path.name
 
 
 def test_the_compiler_identity_is_part_of_the_key(cache, tmp_path, monkeypatch):
@@ -451,12 +503,13 @@ def test_the_compiler_identity_is_part_of_the_key(cache, tmp_path, monkeypatch):
 REAL_COMPILE = """
 import sys
 from pathlib import Path
-from limb_mpc.systems import kernels
+from limb_mpc.systems import kernel_build
 from limb_mpc.diagrams.stopping import stop_signals_raise
 build = Path(sys.argv[1])
 with stop_signals_raise():
     try:
-        kernels._compile(kernels.compiler_command(), build / "slow.c", build / "slow.so", build)
+        kernel_build._compile(kernel_build.compiler_command(), build / "slow.c",
+                              build / "slow.so", build)
     except KeyboardInterrupt:
         sys.exit(143)
 """
@@ -495,8 +548,8 @@ print(evaluator.backend, "casadi" in sys.modules)
 
 
 def test_a_cached_kernel_loads_without_importing_the_code_generator(cache):
-    """A process whose kernels are all in the cache never needs CasADi (a tenth of a second of
-    a whole run's start): the first process builds and imports it, the second only loads."""
+    """A process whose kernels are all in the cache never needs CasADi (see the test above):
+    the first process builds and imports it, the second only loads."""
     runs = [subprocess.run([sys.executable, "-c", CACHED_LOAD], capture_output=True, text=True,
                            check=True).stdout.split() for _ in range(2)]
     assert runs == [["compiled", "True"], ["compiled", "False"]]
@@ -506,4 +559,5 @@ def test_the_generator_version_in_the_key_is_the_imported_modules():
     import importlib.metadata
 
     import casadi
-    assert importlib.metadata.version("casadi") == casadi.__version__ == kernels._casadi_version()
+    assert (importlib.metadata.version("casadi") == casadi.__version__
+            == kernel_build._casadi_version())

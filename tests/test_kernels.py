@@ -6,7 +6,7 @@ backends (compiled and numpy)."""
 import numpy as np
 import pytest
 
-from limb_mpc.systems import dynamics, kernels
+from limb_mpc.systems import dynamics, kernel_build, kernels
 from limb_mpc.systems.arm_parameters import ArmParameters
 from limb_mpc.systems.disturbances import link_segment
 from limb_mpc.systems.mpc import ModelPredictiveController, MpcSettings
@@ -19,7 +19,7 @@ ARMS = {
     "random_dh_arm": random_dh_arm,
 }
 BACKENDS = ["compiled", "numpy"]
-pytestmark = pytest.mark.skipif(kernels.compiler_available() is None,
+pytestmark = pytest.mark.skipif(kernel_build.compiler_available() is None,
                                 reason="the compiled backend needs a C compiler")
 
 
@@ -121,7 +121,7 @@ def test_a_kernel_is_built_once_and_then_loaded_from_the_cache(tmp_path, monkeyp
 
 def test_without_a_working_compiler_the_numpy_evaluator_runs_with_one_notice(monkeypatch):
     monkeypatch.setenv("CC", "false")  # on the PATH, but it compiles nothing
-    monkeypatch.setattr(kernels, "_NOTICES", set())
+    monkeypatch.setattr(kernel_build, "_NOTICES", set())
     params = ArmParameters.upper_limb_50th()
     with pytest.warns(kernels.KernelWarning) as notices:
         evaluator = kernels.residual_evaluator(params)
