@@ -217,7 +217,7 @@ class Kernel:
 
 class _ResidualKernel(Kernel):
     """What the residual's kernels share: the modelled forces at ``points[p]`` (3,) of DH frames
-    ``links[p]`` (the points the kernel's parameter vector, so the links select the library),
+    ``links[p]`` (the points are the parameter vector, so only the links select the library),
     the rows ``[q, v, a, F_1..F_m]`` (``width = 3 n + 3 m``) that begin the input, the residual
     on CasADi symbols and, on floats, the residual and its Jacobian of one row."""
 
