@@ -120,6 +120,12 @@ def _checked(s: Scenario) -> list[str]:
     n = plant.num_joints
     model = plant
     if s.controller_arm is not None:
+        for key in ("strength", "fatigue"):
+            if getattr(s.controller_arm, key) is not None:
+                # The controller's model bounds its torques by the plant's own muscles.
+                fail(f"controller_arm.{key}", f"must be null: the controller's model takes the "
+                     f"muscles of the plant (give them as arm.{key})",
+                     getattr(s.controller_arm, key))
         if s.controller_arm.a is not None and len(s.controller_arm.a) != n:
             fail("controller_arm.a", f"must have the plant's {n} joints", s.controller_arm.a)
         with _key_path_errors("controller_arm."):

@@ -191,6 +191,12 @@ def _typed(data: dict) -> Scenario:
     except (RuntimeError, ValueError, TypeError) as error:
         # check_data mirrors the loader's rules, so this is a fallback for what it missed.
         raise ScenarioError(f"<root>: {error}") from None
+    given = data.get("controller_arm")
+    if scenario.controller_arm is not None and isinstance(given, dict) \
+            and "joint_stops" not in given:
+        # The controller's arm restates what it does not give from the plant's, its stops
+        # too (the schema's default would be the default stops, whatever the plant has).
+        scenario.controller_arm.joint_stops = copy.deepcopy(scenario.arm.joint_stops)
     _fit_state_defaults(scenario, data)
     return scenario
 

@@ -124,3 +124,32 @@ def test_variants_of_one_body_share_its_arm(arm_resolutions, tmp_path):
     settings, not the arm), its female_5th another."""
     run_scenario("hold_fatigue", out=tmp_path / "run", sets=SHORT, jobs=1, plots=False)
     assert len(arm_resolutions) == 2
+
+
+def _arrays(run):
+    return {key: value for key, value in run.arrays.items() if key != "solver_status"}
+
+
+@pytest.mark.parametrize("plant_stops", [None, {"band": [0.1], "stiffness": [300.0]}])
+def test_a_controller_arm_restating_the_plant_keeps_the_plants_stops(plant_stops):
+    """A controller_arm that only restates a value of the plant's is the plant: its model has
+    the plant's joint stops (none, or the plant's own), not the schema's default ones, and the
+    closed loop is the one without a controller_arm, to the bit."""
+    sets = [*SHORT, ("arm.joint_stops", plant_stops)]
+    alone = _loop(sets=sets)
+    restated = _loop(sets=[*sets, ("controller_arm.mass", [2.8, 0.6, 0.1])])
+    assert restated.model is not None
+    assert part_key(restated.model_joint_stops) == part_key(alone.model_joint_stops)
+    assert part_key(restated.model_joint_stops) == part_key(restated.joint_stops)
+    a, b = simulate_loop(alone), simulate_loop(restated)
+    for key, value in _arrays(a).items():
+        assert np.array_equal(value, _arrays(b)[key]), key
+
+
+@pytest.mark.parametrize("key, value", [("strength", {"preset": "frey_law_2012_men"}),
+                                        ("fatigue", {})])
+def test_a_controller_arm_cannot_have_muscles_of_its_own(key, value):
+    from limb_mpc.scenarios.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match=rf"controller_arm\.{key}: must be null"):
+        _loop(sets=[*SHORT, (f"controller_arm.{key}", value)])
