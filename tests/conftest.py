@@ -1,8 +1,10 @@
 """Shared test setup: plots run headless, hypothesis replays the same examples in CI, and the
 thesis's limb and initial posture are fixtures, defined once.
 
-Tests import helpers from helper modules (``tests/arms.py``, ``limb_mpc.systems.multibody_reference``,
-``tests/synthetic_runs.py``), never from another test module.
+Tests import helpers from helper modules (``tests/arms.py``, ``tests/synthetic_runs.py``,
+``tests/browser.py``, ``limb_mpc.systems.multibody_reference``), never from another test module.
+``python -m pytest -q -m "not slow"`` runs all but the slow tests (the markers are registered in
+pyproject.toml; tests/README.md says what each means).
 """
 
 import os

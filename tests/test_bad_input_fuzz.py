@@ -557,6 +557,7 @@ FUZZ_SETTINGS = settings(max_examples=150, deadline=None,
                          suppress_health_check=[HealthCheck.too_slow])
 
 
+@pytest.mark.slow
 @FUZZ_SETTINGS
 @given(st.data())
 def test_random_bad_values_are_refused_cleanly_or_pass_validation(tmp_path_factory, data):

@@ -119,6 +119,7 @@ def test_run_prints_progress_and_a_table_of_the_main_metrics(tmp_path, capsys):
     assert row.startswith("known")
 
 
+@pytest.mark.slow
 def test_parallel_run_gives_the_same_arrays_as_the_serial_one(serial_run, tmp_path):
     out = tmp_path / "parallel"
     assert main(["run", "case1", *SHORT, "--jobs", "3", "--out", str(out)]) == 0
@@ -285,6 +286,7 @@ def test_version_and_list_import_neither_numpy_nor_drake(argv):
     assert _imported_by(argv)[:2] == ("0", set())
 
 
+@pytest.mark.slow
 def test_a_run_without_figures_imports_no_matplotlib_and_on_cached_kernels_no_casadi(tmp_path):
     argv = ["run", "case1", "--variant", "unknown", "--jobs", "1", "--set", "duration=0.1",
             "--no-figures", "--out", tmp_path / "run"]

@@ -112,6 +112,7 @@ def test_the_same_setup_gives_identical_arrays(run_case1):
                                   np.delete(second.solver_status, timing, axis=1))
 
 
+@pytest.mark.slow
 def test_tightening_integrator_accuracy_tenfold_changes_case1_by_less_than_1e_6_rad(
         run_case1):
     def trajectory(accuracy):
@@ -174,6 +175,7 @@ def test_simulate_does_not_warn_of_a_reachable_desired_posture(limb, q0):
         simulate(limb, q0, np.zeros(3), reachable, 0.05)
 
 
+@pytest.mark.slow
 def test_the_bundled_7_joint_push_runs_clean_and_measured_holds_the_reach(tmp_path):
     """spatial7_push, cut just after the push starts: every update solves (some with the angle
     limits relaxed while the unknown push whips the wrist), nothing diverges, the arm is pushed

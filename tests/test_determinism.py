@@ -21,6 +21,8 @@ from limb_mpc.diagrams.metrics import variant_metrics
 from limb_mpc.cli import main
 from limb_mpc.systems.mpc_status import SolverStatus
 
+pytestmark = pytest.mark.slow
+
 WALL_CLOCK_METRICS = ("wall_time_s", "solve_time_ms_median", "solve_time_ms_p95")
 RUNS = {"case1": ["--set", "duration=0.5"], "case3": ["--set", "duration=2.0"]}
 HOW = {"serial": 1, "again": 1, "parallel": 2}  # label -> --jobs

@@ -48,6 +48,7 @@ def closed_form_endurance(F, R, target) -> float:
     return 0.5 * (low + high)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("region", list(FREY_LAW_2012))
 def test_endurance_times_match_the_closed_form_solution(region):
     F, R = FREY_LAW_2012[region]
@@ -89,6 +90,7 @@ def validation_table():
     return rows
 
 
+@pytest.mark.slow
 def test_three_compartment_endurance_follows_the_power_models_up_to_70_percent():
     """Frey-Law et al. 2012 fit F and R to the 2010 power models; up to 70% of maximum the
     model stays within 40% of them (docs/human.md's table: at most 39% at the elbow, 50%)."""
@@ -97,12 +99,14 @@ def test_three_compartment_endurance_follows_the_power_models_up_to_70_percent()
             assert abs(error) < 0.40, (region, f, ours, theirs)
 
 
+@pytest.mark.slow
 def test_both_models_part_above_80_percent_as_the_2012_paper_says():
     for region, f, ours, theirs, error in validation_table():
         if f >= 0.9:
             assert error < -0.4, (region, f, ours, theirs)
 
 
+@pytest.mark.slow
 def test_the_shoulder_is_the_most_fatigable_region_at_every_intensity():
     ours = {region: endurance_time(F, R, INTENSITIES) for region, (F, R) in FREY_LAW_2012.items()}
     assert np.all(ours["shoulder"] < ours["elbow"]) and np.all(ours["shoulder"] < ours["hand"])
@@ -187,6 +191,7 @@ def test_an_aware_controller_plans_within_todays_capacity():
     assert runs["unaware"].max() > 1.05
 
 
+@pytest.mark.slow
 def test_the_command_line_runs_a_tiring_hold_and_reports_the_muscles(tmp_path):
     out = tmp_path / "hold"
     assert main(["run", "hold_fatigue", "--variant", "unaware", "--set", "duration=1.0",

@@ -31,6 +31,7 @@ def _targets_run(folder):
     return entry
 
 
+@pytest.mark.slow
 def test_a_scenario_with_hand_targets_draws_the_hand_error_first(tmp_path):
     _targets_run(tmp_path)
     names = [path.name for path in plot_run(tmp_path)]

@@ -115,6 +115,7 @@ def total_energy(arm, stops, states) -> np.ndarray:
                      for x in states.T])
 
 
+@pytest.mark.slow
 def test_a_stiff_stop_without_damping_conserves_energy_and_bounces_the_arm_back(limb):
     stops = stops_of(limb, stiffness=300.0, damping=0.0)
     # The elbow at its upper limit, the hand hanging: gravity drives the elbow past its stop.
@@ -169,6 +170,7 @@ def test_stops_are_on_by_default_off_by_null_and_settable_by_set():
     assert scenario.model_joint_stops().stiffness == pytest.approx([50.0] * 7)
 
 
+@pytest.mark.slow
 def test_the_command_line_sets_the_stops(tmp_path, capsys):
     out = tmp_path / "run"
     code = main(["run", "case1", "--variant", "unknown", "--set", "duration=0.2",

@@ -22,8 +22,9 @@ from limb_mpc import cli
 from limb_mpc.systems import kernels
 from limb_mpc.systems.arm_parameters import ArmParameters
 
-pytestmark = pytest.mark.skipif(kernels.compiler_available() is None,
-                                reason="the compiled backend needs a C compiler")
+pytestmark = [pytest.mark.slow, pytest.mark.kernel_cache,
+              pytest.mark.skipif(kernels.compiler_available() is None,
+                                 reason="the compiled backend needs a C compiler")]
 
 LIMB = ArmParameters.upper_limb_50th()
 POINT = (-0.1, 0.02, 0.0)

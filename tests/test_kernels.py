@@ -38,6 +38,7 @@ def _states(params, count, seed):
                  a=rng.normal(0, 10, n), forces=rng.normal(0, 10, (2, 3))) for _ in range(count)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("arm", ARMS)
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_residual_equals_multibody_plant_inverse_dynamics_minus_the_point_forces(arm, backend):

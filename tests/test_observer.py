@@ -49,6 +49,7 @@ def observe(plant_params, model_params, q0, torque, pushes=(), duration=0.5, bac
             log.data().T)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["compiled", "numpy"])
 def test_a_push_on_a_held_arm_is_estimated_as_a_first_order_response(limb, q0, backend):
     """The torque holds the arm still against gravity and the push exactly, so tau_ext = J^T F
@@ -61,6 +62,7 @@ def test_a_push_on_a_held_arm_is_estimated_as_a_first_order_response(limb, q0, b
     np.testing.assert_allclose(estimate, expected, atol=1e-7 * np.max(np.abs(external)))
 
 
+@pytest.mark.slow
 def test_a_moving_undisturbed_arm_with_its_own_model_gives_no_estimate(limb, q0):
     """Not held: the arm swings under a torque that does not balance gravity, so M, C^T v and
     gravity all change; with no push and the right model the estimate stays at zero."""
@@ -144,6 +146,7 @@ def test_rise_time_and_steady_offset_of_analytic_responses():
     assert metrics.steady_offset(t, q, [0, 0, 0], (0.5, 0.9)) is None  # too short to be steady
 
 
+@pytest.mark.slow
 def test_a_run_with_the_observer_saves_its_estimate_the_true_torque_and_a_figure(limb, tmp_path):
     import json
 

@@ -115,6 +115,7 @@ def test_an_out_under_a_missing_folder_that_fails_leaves_no_parents(tmp_path, ca
     assert _listing(tmp_path) == set()
 
 
+@pytest.mark.slow
 def test_an_out_that_is_a_link_replaces_the_folder_it_points_at_and_keeps_the_link(tmp_path,
                                                                                   capsys):
     target = tmp_path / "target"

@@ -37,6 +37,7 @@ def test_angle_error_and_torque_figures_are_valid_pngs(tmp_path):
         assert_valid_png(path)
 
 
+@pytest.mark.slow
 def test_window_variants_add_the_cumulative_sum_of_squares_figure(tmp_path):
     run_dir = make_run_folder(tmp_path / "run", ("window_1", "window_2", "window_3"))
     paths = plots.plot_run(run_dir)
@@ -44,6 +45,7 @@ def test_window_variants_add_the_cumulative_sum_of_squares_figure(tmp_path):
     assert_valid_png(paths[-1])
 
 
+@pytest.mark.slow
 def test_cumulative_figure_on_request_and_not_by_default_for_kinds(tmp_path):
     run_dir = make_run_folder(tmp_path / "run")
     assert not (run_dir / "cumulative_sq.png").exists()
@@ -53,6 +55,7 @@ def test_cumulative_figure_on_request_and_not_by_default_for_kinds(tmp_path):
     assert_valid_png(run_dir / "cumulative_sq.png")
 
 
+@pytest.mark.slow
 def test_plot_run_needs_only_the_saved_files(tmp_path):
     # The folder is moved after writing, and the plotting runs in a fresh interpreter in which
     # pydrake cannot be imported: only the run's saved files are there to read.
@@ -112,6 +115,7 @@ def test_joints_beyond_four_are_laid_out_in_two_columns():
     assert plots.joint_grid(7) == (4, 2)
 
 
+@pytest.mark.slow
 def test_seven_joint_figures_give_every_joint_a_readable_subplot(tmp_path):
     run_dir = make_run_folder(tmp_path / "run", arm=ArmParameters.spatial_arm_7dof())
     assert load_run(run_dir).variants["known"]["q"].shape[1] == 7

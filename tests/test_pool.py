@@ -5,6 +5,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 from limb_mpc.diagrams.pool import run_on_pool
 
 # Python 3.11's max_tasks_per_child stopped for good after the 4th of these jobs (2 workers of
@@ -25,6 +27,7 @@ _MANY_JOBS = textwrap.dedent("""\
     """)
 
 
+@pytest.mark.slow
 def test_a_pool_runs_more_jobs_than_its_workers_take_before_they_are_replaced(tmp_path):
     script = tmp_path / "many_jobs.py"
     script.write_text(_MANY_JOBS)

@@ -93,6 +93,7 @@ def test_discomfort_penalty_is_one_per_joint_at_a_limit_and_negligible_in_the_mi
     assert objective_terms(limb, tenth_in, neutral)["discomfort"] < 2e-3
 
 
+@pytest.mark.slow
 def test_several_starts_find_a_better_minimum_than_the_neutral_start_alone(spatial_arm):
     # A far reach of the 7-joint arm, where SNOPT from the neutral posture alone stops in a
     # local minimum that a random start improves on.
@@ -133,6 +134,7 @@ def test_out_of_reach_target_names_its_distance_to_the_reachable_set(limb):
     assert error.distance == pytest.approx(np.linalg.norm(error.nearest_hand[:2] - target))
 
 
+@pytest.mark.slow
 def test_a_target_within_the_arms_length_but_beyond_the_joint_limits_is_out_of_reach(limb):
     # Straight below the shoulder, 0.5 m: within the outstretched arm's 0.72 m, but the shoulder
     # cannot turn the arm down that far (q1 >= -0.401 rad).
@@ -183,6 +185,7 @@ def test_a_planar_target_on_the_spatial_arm_asks_for_three_coordinates(spatial_a
 _postures = st.lists(st.floats(0.02, 0.98), min_size=3, max_size=3)
 
 
+@pytest.mark.slow
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(fractions=_postures)
 def test_random_reachable_targets_always_succeed(limb, fractions):
@@ -193,6 +196,7 @@ def test_random_reachable_targets_always_succeed(limb, fractions):
     assert result.distance <= HAND_TOLERANCE and _in_limits(limb, result.q)
 
 
+@pytest.mark.slow
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(angle=st.floats(-np.pi, np.pi), radius=st.floats(0.8, 10.0))
 def test_random_unreachable_targets_always_give_the_clean_error(limb, angle, radius):

@@ -128,6 +128,7 @@ def test_a_report_read_after_its_variant_finished_draws_no_line():
     assert shown[0].startswith("[1/1] case1/known: ok, simulated in 0.2 s, 0 solver failures")
 
 
+@pytest.mark.slow
 def test_pool_workers_report_progress_to_the_main_process(tmp_path):
     reports = []
     run_scenario("case1", out=tmp_path / "run", variants=["unknown", "known"], sets=SHORT,
@@ -144,6 +145,7 @@ def _short_cli(tmp_path, *extra):
             "--variant", "known", "--jobs", "1", "--out", str(tmp_path / "one"), *extra]
 
 
+@pytest.mark.slow
 def test_progress_is_quiet_off_a_terminal_unless_asked(tmp_path, capsys):
     assert main(_short_cli(tmp_path)) == 0
     quiet = capsys.readouterr()
@@ -157,6 +159,7 @@ def test_progress_is_quiet_off_a_terminal_unless_asked(tmp_path, capsys):
     assert "case1/known  0." not in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_on_a_terminal_each_variant_has_a_live_line_and_the_table_stays_clean(tmp_path):
     """``limb-mpc run`` with standard error on a pseudo-terminal and standard output on a pipe,
     as ``limb-mpc run spatial7_push > table.txt`` in a terminal."""

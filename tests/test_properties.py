@@ -1,6 +1,7 @@
 """Property tests over random arms, states and short closed loops (hypothesis)."""
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, Phase, given, settings, strategies as st
 from pydrake.autodiffutils import AutoDiffXd
 
@@ -87,6 +88,7 @@ def disturbances(draw):
         kind=draw(st.sampled_from(["unknown", "measured", "known"])))
 
 
+@pytest.mark.slow
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow],
           phases=[Phase.explicit, Phase.reuse, Phase.generate])  # shrinking closed loops is slow
 @given(pushes=st.lists(disturbances(), max_size=3),

@@ -46,6 +46,7 @@ def test_without_a_plan_the_quick_action_holds_the_torque(limb, q0):
     np.testing.assert_array_equal(controller.actuation_port.Eval(context), np.ones(3))
 
 
+@pytest.mark.slow
 def test_the_quick_action_resists_an_impulsive_push_before_the_next_update(limb, q0):
     """15 N up at the wrist for 0.05 s, just after an update: the held torque lets the hand
     flip over before the next update sees it; the quick action reacts within a log sample and

@@ -50,6 +50,7 @@ def test_bad_reaching_tasks_name_the_step(tmp_path):
         tmp_path, "[{start: 0.0, q: [1.0]}]")
 
 
+@pytest.mark.slow
 def test_reach_sequence_predicts_a_posture_per_target_and_steers_to_each_in_turn(tmp_path,
                                                                                   limb):
     _, _, checked = load_and_validate("reach_sequence")

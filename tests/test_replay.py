@@ -125,6 +125,8 @@ def _errors(dom: str) -> str:
     return re.search(r'<pre id="replay-errors"[^>]*>([^<]*)</pre>', dom).group(1)
 
 
+@pytest.mark.slow
+@pytest.mark.browser
 @needs_chromium
 def test_the_page_loads_without_errors_and_the_slider_moves_the_arm(spatial_page):
     early_dom, early_log = browser.dump_dom(spatial_page, "#t=0.3")
@@ -144,6 +146,8 @@ def test_the_page_loads_without_errors_and_the_slider_moves_the_arm(spatial_page
     np.testing.assert_allclose(late["arm"], _frame_origins(q[1]), atol=2e-6)
 
 
+@pytest.mark.slow
+@pytest.mark.browser
 @needs_chromium
 def test_screenshots_of_the_seven_joint_arm_differ_where_it_moved(spatial_page, tmp_path):
     size = (1000, 800)

@@ -18,6 +18,8 @@ import limb_mpc.scenarios.loading as loading
 import limb_mpc.scenarios.targets as targets
 from limb_mpc.cli import main
 
+pytestmark = pytest.mark.slow
+
 SHORT = ["--set", "duration=0.2"]
 
 _COUNTING = '''
@@ -130,6 +132,7 @@ def test_a_sweep_of_one_varied_key_beside_fixed_ones_resolves_no_point_after_its
     assert tallies[("resolutions", "workers")] == 0
 
 
+@pytest.mark.dask
 def test_a_sweep_on_dask_resolves_nothing_in_its_workers_nor_their_batches(counts, tmp_path):
     pytest.importorskip("dask.distributed")
     sweep = tmp_path / "sweep.yaml"

@@ -82,6 +82,7 @@ def test_solver_chatter_on_file_descriptor_1_goes_to_stderr(tmp_path, capfd, mon
     assert capfd.readouterr().out == "after\n"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("buffered", [True, False])
 def test_a_full_disk_after_the_folder_is_written_is_exit_3_with_the_folder_complete(tmp_path,
                                                                                    buffered):

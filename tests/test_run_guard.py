@@ -52,6 +52,7 @@ def test_the_budget_leaves_the_bundled_runs_alone_and_scales_with_the_run():
     assert run_budget(2.0, 0.01, 0.05, target_realtime_rate=0.5).wall_time_s == 60 + 40 + 4
 
 
+@pytest.mark.slow
 def test_an_accuracy_near_round_off_ends_as_a_diverged_run_not_an_endless_one():
     # 1e-12 is allowed (the floor) but makes Runge-Kutta 3 crawl: the run's budget ends it.
     run = simulate_scenario(_case1(("simulator.accuracy", 1e-12)), "unknown")
@@ -98,6 +99,7 @@ def test_the_quick_action_bound_is_a_lower_bound_of_the_loop_s_true_rate():
         _case1(("controller.quick_action", {"kp": [accepted * 1.001], "kd": [0.0]}))
 
 
+@pytest.mark.slow
 def test_a_stopped_point_of_a_sweep_is_recorded_and_the_others_go_on(tmp_path):
     spec = tmp_path / "sweep.yaml"
     spec.write_text("base: case1\ngrid:\n  simulator.accuracy: [1.0e-6, 1.0e-12]\n"

@@ -106,6 +106,7 @@ def test_a_delay_with_an_observer_is_refused():
         settings.validate(3)
 
 
+@pytest.mark.slow
 def test_sensing_given_in_a_file_or_by_set_runs_and_reaches_the_controller(tmp_path):
     # The same block from a file and by --set gives the same run, and its noise and delay reach
     # the controller: the arm's path differs from the run without sensing.

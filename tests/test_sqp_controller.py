@@ -79,6 +79,7 @@ CASES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", CASES)
 def test_sqp_closed_loop_is_snopts_at_1e_10(case):
     arm, k, duration, push, initial = CASES[case]
@@ -118,6 +119,7 @@ def test_an_infeasible_window_is_relaxed_as_ipopt_and_snopt_relax_it():
                                               reference_tolerance=1e-8))
 
 
+@pytest.mark.slow
 def test_a_guess_too_far_from_the_dynamics_is_a_failed_attempt_not_infeasible_limits():
     """spatial7_push's first update, with the body's joint stops in the model: the rollout of
     1 N m at every joint carries the wrist a rad past its stop, where the stop's moment is so
@@ -141,6 +143,7 @@ def test_a_guess_too_far_from_the_dynamics_is_a_failed_attempt_not_infeasible_li
     np.testing.assert_allclose(outcomes["sqp"].torque, outcomes["ipopt"].torque, atol=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, variant, duration", [
     # The body's joint stops in the model, the forearm push, to half way through it. Where the
     # shifted warm start's nearest consistent point finds the limits infeasible (from 1.3 s),

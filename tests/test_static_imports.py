@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = [pytest.mark.slow, pytest.mark.typing]
+
 ROOT = Path(__file__).resolve().parents[1]
 GATED_RULES = {"reportMissingImports", "reportUndefinedVariable", "reportMissingModuleSource"}
 

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow
+
 # Long enough that the run is still going when the signal comes, however fast the machine.
 LONG_RUN = ["run", "case1", "--set", "duration=600"]
 WAIT_S = 60

@@ -33,6 +33,7 @@ def _assert_same_arrays(run, fresh, label: str) -> None:
                                                        fresh.divergence_reason)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("solver, variant", [("snopt", "unknown"), ("sqp", "unknown"),
                                              ("snopt", "known"), ("snopt", "estimated")])
 def test_points_run_on_reused_parts_match_fresh_builds_to_the_bit(solver, variant):

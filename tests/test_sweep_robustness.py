@@ -55,6 +55,7 @@ def test_a_huge_grid_is_refused_from_its_lengths_before_any_point_is_built(tmp_p
         read_sweep(_spec(tmp_path, ten_million))
 
 
+@pytest.mark.slow
 def test_100000_random_points_are_validated_by_a_few_checks_per_key(tmp_path, monkeypatch):
     checks = []
     real = sweep_spec.load_and_validate

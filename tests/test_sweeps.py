@@ -181,6 +181,8 @@ def test_a_folder_that_is_no_sweep_is_refused(tmp_path):
         run_sweep(_spec(tmp_path), out)
 
 
+@pytest.mark.slow
+@pytest.mark.dask
 def test_the_same_sweep_gives_the_same_results_on_every_engine(tmp_path, monkeypatch):
     import tempfile
 
@@ -226,6 +228,7 @@ def test_the_bundled_sweeps_validate():
         assert points and len({p.point_id for p in points}) == len(points)
 
 
+@pytest.mark.slow
 def test_plot_on_a_sweep_folder_draws_each_metric_against_each_key(tmp_path, capsys):
     spec = _spec(tmp_path, """\
 base: case1

@@ -11,6 +11,8 @@ import pytest
 from limb_mpc.diagrams.runner import simulate_scenario
 from limb_mpc.scenarios.loading import load_scenario
 
+pytestmark = pytest.mark.slow
+
 
 def run(name, duration, variants=None, sets=()):
     """{variant: arrays} of a bundled scenario run for ``duration`` seconds."""
