@@ -25,8 +25,9 @@ from limb_mpc import cli
 from limb_mpc.systems import kernel_build, kernels
 from limb_mpc.systems.arm_parameters import ArmParameters
 
-pytestmark = pytest.mark.skipif(kernel_build.compiler_available() is None,
-                                reason="the compiled backend needs a C compiler")
+pytestmark = [pytest.mark.slow, pytest.mark.kernel_cache,
+              pytest.mark.skipif(kernel_build.compiler_available() is None,
+                                 reason="the compiled backend needs a C compiler")]
 
 LIMB = ArmParameters.upper_limb_50th()
 POINT = (-0.1, 0.02, 0.0)
