@@ -1,4 +1,4 @@
-"""Microseconds per call of the recursive Lagrangian (systems/dynamics.py) beside Drake's
+"""Microseconds per call of the recursive Lagrangian (systems/body/dynamics.py) beside Drake's
 MultibodyPlant called from Python, measured in the same run.
 
     /work/venv/bin/python benchmarks/dynamics.py
@@ -29,9 +29,9 @@ from pydrake.autodiffutils import InitializeAutoDiff  # noqa: E402
 from pydrake.multibody.tree import MultibodyForces  # noqa: E402
 from pydrake.symbolic import Variable  # noqa: E402
 
-from limb_mpc.systems import dynamics  # noqa: E402
-from limb_mpc.systems.arm_parameters import ArmParameters  # noqa: E402
-from limb_mpc.systems.multibody_reference import build_multibody_plant  # noqa: E402
+from limb_mpc.systems.body import dynamics  # noqa: E402
+from limb_mpc.systems.body.arm_parameters import ArmParameters  # noqa: E402
+from limb_mpc.systems.body.multibody_reference import build_multibody_plant  # noqa: E402
 from common import print_table  # noqa: E402  (run as a script, benchmarks/ is on sys.path)
 
 REPEATS = 7

@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from common import print_table  # noqa: E402  (run as a script, benchmarks/ is on sys.path)
-from limb_mpc.systems import kernels  # noqa: E402
-from limb_mpc.systems.arm_parameters import ArmParameters  # noqa: E402
+from limb_mpc.systems.body.arm_parameters import ArmParameters  # noqa: E402
+from limb_mpc.systems.codegen import kernels  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "kernels.json"
 ARMS = {"thesis_limb": ("upper_limb_50th", 1, (0.0, 0.0, 0.0)),
@@ -32,8 +32,8 @@ ARMS = {"thesis_limb": ("upper_limb_50th", 1, (0.0, 0.0, 0.0)),
 
 COMPILE = """
 import json, sys, time
-from limb_mpc.systems import kernels
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.codegen import kernels
+from limb_mpc.systems.body.arm_parameters import ArmParameters
 arm = getattr(ArmParameters, sys.argv[1])()
 point = (int(sys.argv[2]), tuple(json.loads(sys.argv[3])))
 start = time.perf_counter()

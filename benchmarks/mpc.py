@@ -10,11 +10,11 @@ and the closed loop's real-time factor, measured in one run.
    set-up). The state logged at each update instant is what that update measured; the first
    ``--updates`` are replayed, so every solver sees the same states.
 2. Replay, interleaved. On each state, in an order rotated state by state so machine load
-   hits all alike: ours (:class:`limb_mpc.systems.mpc_problem.MpcProblem` with SNOPT, and with
-   the SQP of ``limb_mpc.systems.sqp``: its ``load``, its ``shifted_guess`` of its own last
-   solution, its ``solve``; the time includes the load), and CasADi ``nlpsol`` peers (sqpmethod + qpOASES, IPOPT) built from the problem's
-   own :class:`~limb_mpc.systems.mpc_problem.ProblemDescription` (its cost matrices, state maps,
-   limit rows and bounds) with the residual of ``kernels.dynamics_residual`` on CasADi SX; each
+   hits all alike: ours (:class:`limb_mpc.systems.control.mpc_problem.MpcProblem` with SNOPT, and
+   with the SQP of ``limb_mpc.systems.control.sqp``: its ``load``, its ``shifted_guess`` of its own
+   last solution, its ``solve``; the time includes the load), and CasADi ``nlpsol`` peers (sqpmethod + qpOASES, IPOPT) built from the problem's
+   own :class:`~limb_mpc.systems.control.mpc_problem.ProblemDescription` (its cost matrices, state
+   maps, limit rows and bounds) with the residual of ``kernels.dynamics_residual`` on CasADi SX; each
    peer gets the loaded cost terms and bounds as parameters and starts from our
    ``shifted_guess`` of its own last solution. Every solver gets one more solve without the
    angle limits when a solve fails (the controller's relaxation). Each run builds fresh
@@ -46,12 +46,12 @@ import casadi
 import numpy as np
 
 from limb_mpc.diagrams.simulation import UnreachableTargetWarning, simulate
-from limb_mpc.systems import kernels
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.mpc import MpcSettings
-from limb_mpc.systems.mpc_problem import MpcProblem
-from limb_mpc.systems.mpc_solvers import make_solver
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.codegen import kernels
+from limb_mpc.systems.control.mpc import MpcSettings
+from limb_mpc.systems.control.mpc_problem import MpcProblem
+from limb_mpc.systems.control.mpc_solvers import make_solver
+from limb_mpc.systems.plant.disturbances import Disturbance
 # benchmarks/common.py: the script's own folder is on sys.path
 from common import add_record_options, machine, print_table, results_path, write_results
 

@@ -23,11 +23,11 @@ from common import add_record_options, machine, print_table, results_path, write
 
 from limb_mpc.diagrams.simulation import UnreachableTargetWarning, simulate
 from limb_mpc.scenarios.schema import THESIS_INITIAL_Q
-from limb_mpc.systems import dynamics
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.mpc import MpcSettings, ObserverSettings
-from limb_mpc.systems.sensing import SensingSettings
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.control.mpc import MpcSettings, ObserverSettings
+from limb_mpc.systems.estimation.sensing import SensingSettings
+from limb_mpc.systems.plant.disturbances import Disturbance
 
 GAINS = (5.0, 10.0, 20.0, 40.0, 80.0)
 NOISE = SensingSettings(angle_std=[1e-3], speed_std=[1e-2], seed=1)

@@ -28,10 +28,10 @@ import numpy as np
 
 from pydrake.systems.framework import DiagramBuilder
 
-from limb_mpc.systems import kernels
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.arm_system import RecursiveLagrangianArm
-from limb_mpc.systems.disturbances import Disturbance, DisturbanceSource
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.codegen import kernels
+from limb_mpc.systems.plant.arm_system import RecursiveLagrangianArm
+from limb_mpc.systems.plant.disturbances import Disturbance, DisturbanceSource
 from common import print_table  # noqa: E402  (run as a script, benchmarks/ is on sys.path)
 
 REPEATS = 7
@@ -106,7 +106,7 @@ def main() -> None:
         compiled = kernels.compile_for(arm)
         entry = {"plain": microseconds(RecursiveLagrangianArm(arm, kernels=compiled), inside, v)}
         if has_stops:
-            from limb_mpc.systems.joint_stops import JointStopsConfig
+            from limb_mpc.systems.body.joint_stops import JointStopsConfig
 
             stops = JointStopsConfig().resolve(arm)
             entry["stops, inside the range"] = microseconds(

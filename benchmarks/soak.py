@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from limb_mpc.diagrams.simulation import simulate
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.mpc import MpcSettings
-from limb_mpc.systems.mpc_status import Attempt, SolverStatus
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.control.mpc import MpcSettings
+from limb_mpc.systems.control.mpc_status import Attempt, SolverStatus
+from limb_mpc.systems.plant.disturbances import Disturbance
 
 
 def resident_mib() -> float:

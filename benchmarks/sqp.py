@@ -5,8 +5,8 @@ the measures the speed targets are stated in, measured in one run.
 
 1. QP solvers. On the recorded states of benchmarks/mpc.py's configurations (the thesis arm in
    Case 1 ``unknown`` at k = 2, 10, 20, the 7-joint arm at k = 5), stepped in turn state by state
-   as there: :class:`~limb_mpc.systems.mpc_problem.MpcProblem` with the SQP and each of its QP
-   solvers (DAQP, quadprog, Drake's Clarabel on a program updated in place; with DAQP the
+   as there: :class:`~limb_mpc.systems.control.mpc_problem.MpcProblem` with the SQP and each of its
+   QP solvers (DAQP, quadprog, Drake's Clarabel on a program updated in place; with DAQP the
    iteration is one generated kernel where the window has at most 30 accelerations, and the
    row "generic iteration" is DAQP without it), with SNOPT, and
    CasADi's sqpmethod + qpOASES built from the problem's description (benchmarks/mpc.py's
@@ -41,16 +41,16 @@ from common import add_record_options, machine, print_table, results_path, write
 from mpc import (CasadiPeer, Ours, c_stdout_silenced, configurations, interleaved,
                  real_time_factor, recorded_states)
 from limb_mpc.diagrams.simulation import UnreachableTargetWarning
-from limb_mpc.systems import sqp
-from limb_mpc.systems.mpc_problem import MpcProblem
-from limb_mpc.systems.mpc_settings import MpcSettings
-from limb_mpc.systems.mpc_solvers import SqpSolver, make_solver
+from limb_mpc.systems.control import sqp
+from limb_mpc.systems.control.mpc_problem import MpcProblem
+from limb_mpc.systems.control.mpc_settings import MpcSettings
+from limb_mpc.systems.control.mpc_solvers import SqpSolver, make_solver
 
 
 class Sqp(Ours):
     """:class:`mpc.Ours` with the SQP and the QP solver ``qp``; counts its iterations. With
     DAQP the iteration is one generated kernel where the window allows
-    (systems.condensed_step), unless ``condensed_kernel`` is False; the other QP solvers run
+    (systems.control.condensed_step), unless ``condensed_kernel`` is False; the other QP solvers run
     the generic iteration."""
 
     def __init__(self, c: dict, qp: str, condensed_kernel: bool = True):

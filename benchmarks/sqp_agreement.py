@@ -33,7 +33,7 @@ from limb_mpc.diagrams.runner import prepare_run, simulate_scenario
 from limb_mpc.diagrams.simulation import UnreachableTargetWarning
 from limb_mpc.scenarios import bundled_scenarios
 from limb_mpc.scenarios.errors import ScenarioError
-from limb_mpc.systems.mpc_status import Attempt, SolverStatus
+from limb_mpc.systems.control.mpc_status import Attempt, SolverStatus
 
 RESULTS = Path(__file__).resolve().parent / "results" / "sqp_agreement.json"
 BAR_RAD = 1e-5

@@ -2,8 +2,8 @@
 
 The arm is the run's own: :meth:`limb_mpc.diagrams.run_folder.SavedRun.arm` rebuilds it from the
 resolved ``scenario.yaml``, and the joints are drawn where its DH kinematics put them, the
-origins of DH frames 0..n (:func:`limb_mpc.systems.dynamics.link_poses`), shoulder first. An arm
-that stays in the world x-y plane over the whole run (the thesis's planar limb) is drawn in that
+origins of DH frames 0..n (:func:`limb_mpc.systems.body.dynamics.link_poses`), shoulder first. An
+arm that stays in the world x-y plane over the whole run (the thesis's planar limb) is drawn in that
 plane; any other is drawn as two projections side by side, the front view (x right, y up) and
 the top view seen from +y (x right, -z up), on the same scale.
 
@@ -29,7 +29,7 @@ from matplotlib.figure import Figure
 
 from limb_mpc.diagrams.plots import run_title, variant_label
 from limb_mpc.diagrams.run_folder import RunFolderError, animations_folder, load_run
-from limb_mpc.systems.dynamics import link_poses
+from limb_mpc.systems.body.dynamics import link_poses
 
 __all__ = ["joint_positions", "disturbance_points", "desired_ghosts", "frame_indices",
            "is_planar", "default_animation_path", "animate_run"]

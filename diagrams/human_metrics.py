@@ -2,7 +2,7 @@
 them to a variant's ``metrics.json`` entry when the run has fatigue's arrays).
 
 The available torque at a sample is the fresh strength in the direction of the demanded torque
-times that direction's residual capacity (systems.fatigue_system); the strength used is the
+times that direction's residual capacity (systems.plant.fatigue_system); the strength used is the
 demanded torque over it.
 """
 

@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from limb_mpc.diagrams.human_metrics import human_metrics
-from limb_mpc.systems.mpc_status import Attempt, SolverStatus
+from limb_mpc.systems.control.mpc_status import Attempt, SolverStatus
 
 __all__ = [
     "rms_angle_error",
@@ -303,7 +303,7 @@ def final_hand_error(hand, hand_target) -> float:
 
 def solver_statistics(solver_status) -> dict:
     """Summary of the controller's solver log: (K, 8) rows, columns
-    ``limb_mpc.systems.mpc_status.SolverStatus``.
+    ``limb_mpc.systems.control.mpc_status.SolverStatus``.
 
     Rows whose success flag is NaN (the state before the first update) are not updates and are
     ignored. Returns:

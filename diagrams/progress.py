@@ -17,7 +17,7 @@ import shutil
 import sys
 import time
 
-from limb_mpc.systems.mpc_status import SolverStatus
+from limb_mpc.systems.control.mpc_status import SolverStatus
 
 __all__ = ["PLAIN_PERIOD_S", "ProgressBoard", "RunProgress", "time_left", "variant_line"]
 

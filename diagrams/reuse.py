@@ -9,7 +9,7 @@ sweep_engines`) keeps what building a diagram would otherwise make again for eac
 * the diagram's kernels (:func:`limb_mpc.diagrams.simulation.compile_kernels`: the plant's
   forward dynamics and push Jacobians, the controller's residual, the observer's momentum),
   which would otherwise be looked up in the kernel cache and loaded anew;
-* the controller's :class:`~limb_mpc.systems.mpc_problem.MpcProblem`: its Taylor maps, the
+* the controller's :class:`~limb_mpc.systems.control.mpc_problem.MpcProblem`: its Taylor maps, the
   cost's Hessian, the limits' rows, its residual kernel and, for the SQP, its curvature kernel
   and the kernel of one whole iteration (each controller builds its own solver on it).
 
@@ -45,8 +45,8 @@ from collections import OrderedDict
 import numpy as np
 
 from limb_mpc.diagrams.simulation import build_diagram, compile_kernels
-from limb_mpc.systems.mpc_problem import MpcProblem
-from limb_mpc.systems.mpc_solvers import make_solver
+from limb_mpc.systems.control.mpc_problem import MpcProblem
+from limb_mpc.systems.control.mpc_solvers import make_solver
 
 __all__ = ["KEPT", "BuiltParts", "diagram_key", "part_key"]
 
@@ -133,8 +133,8 @@ class BuiltParts:
             joint_stops=joint_stops, strength=strength))
 
     def solver(self, problem: MpcProblem):
-        """The solver of ``problem`` (:func:`~limb_mpc.systems.mpc_solvers.make_solver`), built
-        once for each problem this object keeps: a SNOPT or IPOPT solver builds its Drake
+        """The solver of ``problem`` (:func:`~limb_mpc.systems.control.mpc_solvers.make_solver`),
+        built once for each problem this object keeps: a SNOPT or IPOPT solver builds its Drake
         program, which every diagram of the problem can share, solving one description at a
         time."""
         return self._get("solver", ("solver-of", id(problem)), lambda: (problem,

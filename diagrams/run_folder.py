@@ -17,7 +17,7 @@ The arrays of a variant (:data:`ARRAY_KEYS`): ``t`` (N,) s; ``q``, ``v``, ``tau`
 rad, rad/s, N m; ``force`` (N, 3m), the m disturbances' world-frame force vectors (N);
 ``solver_t`` (K,) s, the controller's update times, and ``solver_status`` (K, C), one row per
 update, whose C columns are named by ``solver_status_columns`` (C,) (the names of
-``limb_mpc.systems.mpc_status.SolverStatus``); the scenario's ``qd`` (n,) rad; the plant's
+``limb_mpc.systems.control.mpc_status.SolverStatus``); the scenario's ``qd`` (n,) rad; the plant's
 ``tau_lower``, ``tau_upper`` (n,) N m, ``q_lower``, ``q_upper`` (n,) rad and DH ``link_lengths``
 (n,) m, the ``a`` column; per disturbance ``disturbance_windows`` (m, 2) [start, end] s,
 ``disturbance_kinds`` (m,) text, ``disturbance_links`` (m,) 1-based and ``disturbance_points``
@@ -155,10 +155,10 @@ class SavedRun:
         return document
 
     def arm(self, variant: str):
-        """The simulated arm of ``variant`` (:class:`limb_mpc.systems.arm_parameters.
+        """The simulated arm of ``variant`` (:class:`limb_mpc.systems.body.arm_parameters.
         ArmParameters`), rebuilt from the resolved scenario's ``arm``, which spells out every
         field (named by its ``preset`` where it has one)."""
-        from limb_mpc.systems.arm_parameters import ArmParameters
+        from limb_mpc.systems.body.arm_parameters import ArmParameters
 
         arm = self.variant_scenario(variant).get("arm")
         fields = {f.name for f in dataclasses.fields(ArmParameters) if f.init}

@@ -89,7 +89,7 @@ def variant_arrays(loop: ClosedLoop, result) -> dict:
     """The ``timeseries.npz`` arrays of one variant (every key of
     :data:`limb_mpc.diagrams.run_folder.ARRAY_KEYS`, described there), from its closed loop and
     its :class:`limb_mpc.diagrams.simulation.SimulationResult`: nothing is resolved again."""
-    from limb_mpc.systems.mpc_status import SolverStatus
+    from limb_mpc.systems.control.mpc_status import SolverStatus
 
     plant, d = loop.arm, loop.disturbances
     return {
@@ -123,8 +123,8 @@ def _desired_arrays(loop: ClosedLoop, q) -> dict:
     (K, n) rad; ``desired_targets`` (K, 3) m, each one's hand target (a 2-D target with the
     plane's z; for a posture, its hand position); ``hand`` (N, 3) m, the hand point's world
     position at each logged posture ``q`` (N, n)."""
-    from limb_mpc.systems import dynamics
-    from limb_mpc.systems.posture import hand_position
+    from limb_mpc.systems.body import dynamics
+    from limb_mpc.systems.body.posture import hand_position
 
     arm, point, postures = loop.arm, loop.hand_point, loop.postures
     times = [0.0] if loop.desired_times is None else loop.desired_times
@@ -145,7 +145,7 @@ def _fatigue_arrays(loop: ClosedLoop, result) -> dict:
     strength = loop.strength
     if result.capacity is None and strength is None:
         return {}
-    from limb_mpc.systems.fatigue_system import fresh_strength
+    from limb_mpc.systems.plant.fatigue_system import fresh_strength
 
     plant = loop.arm
     n = plant.num_joints
@@ -165,7 +165,7 @@ def _observer_arrays(loop: ClosedLoop, result) -> dict:
     sum_p J_p(q)^T F_p at each logged sample (their forces as logged)."""
     if result.disturbance_estimate is None:
         return {}
-    from limb_mpc.systems import dynamics
+    from limb_mpc.systems.body import dynamics
 
     plant = loop.arm
     points = [(d.link, d.local_point(plant)) for d in loop.disturbances]
@@ -329,7 +329,7 @@ def _simulate_all(prepared: PreparedRun, jobs: int, progress, variant_progress=N
 
 
 # A run whose solves failed at least this often was not steered by the MPC (every failed
-# update holds or restarts the torque; see systems.mpc): its metrics describe the fallback.
+# update holds or restarts the torque; see systems.control.mpc): its metrics describe the fallback.
 FAILED_SOLVES_WARNING = 0.5
 
 

@@ -18,16 +18,16 @@ from limb_mpc.scenarios.closed_loop import (ClosedLoop, UnreachableTargetWarning
                                             unreachable_targets, warn_unreachable)
 from limb_mpc.scenarios.schema import default_simulator_config
 from limb_mpc.scenarios.work import RunBudget, run_budget
-from limb_mpc.systems import kernels
-from limb_mpc.systems.arm_system import RecursiveLagrangianArm
-from limb_mpc.systems.desired_state import DesiredStateSchedule
-from limb_mpc.systems.disturbances import DisturbanceSource
-from limb_mpc.systems.fatigue_system import MuscleFatigue
-from limb_mpc.systems.mpc import ModelPredictiveController
-from limb_mpc.systems.mpc_settings import MpcSettings
-from limb_mpc.systems.mpc_status import SolverStatus
-from limb_mpc.systems.observer import DisturbanceObserver
-from limb_mpc.systems.sensing import SensedState
+from limb_mpc.systems.codegen import kernels
+from limb_mpc.systems.control.mpc import ModelPredictiveController
+from limb_mpc.systems.control.mpc_settings import MpcSettings
+from limb_mpc.systems.control.mpc_status import SolverStatus
+from limb_mpc.systems.estimation.observer import DisturbanceObserver
+from limb_mpc.systems.estimation.sensing import SensedState
+from limb_mpc.systems.plant.arm_system import RecursiveLagrangianArm
+from limb_mpc.systems.plant.desired_state import DesiredStateSchedule
+from limb_mpc.systems.plant.disturbances import DisturbanceSource
+from limb_mpc.systems.plant.fatigue_system import MuscleFatigue
 
 __all__ = ["ArmDiagram", "ClosedLoop", "SimulationResult", "UnreachableTargetWarning",
            "unreachable_targets", "default_simulator_config", "PROGRESS_PERIOD_S",
@@ -88,7 +88,7 @@ def build_diagram(loop: ClosedLoop, solver=None, parts=None) -> ArmDiagram:
     preview, ``unknown`` ones only push the plant. With ``loop.fatigue`` the muscles tire (a
     :class:`MuscleFatigue` driven by the controller's torque) and the plant applies at most what
     they can still give; ``fatigue.aware`` feeds their capacity to the controller too. With
-    ``loop.strength`` (systems.strength) the plant applies at most the muscles' fresh strength
+    ``loop.strength`` (systems.body.strength) the plant applies at most the muscles' fresh strength
     at each angle and speed, tiring or not, and the controller bounds every predicted torque by
     it.
 

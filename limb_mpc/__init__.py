@@ -18,9 +18,10 @@ costs no Drake import::
                     (:mod:`limb_mpc.diagrams.simulation`)
 ``ClosedLoop``      everything a closed loop is built from; ``closed_loop(scenario)`` resolves
                     one from a scenario (:mod:`limb_mpc.scenarios.closed_loop`)
-``ArmParameters``   an arm's DH table, inertias and limits (:mod:`limb_mpc.systems.arm_parameters`)
-``Disturbance``     a push on the arm (:mod:`limb_mpc.systems.disturbances`)
-``MpcSettings``     the controller's settings (:mod:`limb_mpc.systems.mpc_settings`)
+``ArmParameters``   an arm's DH table, inertias and limits
+                    (:mod:`limb_mpc.systems.body.arm_parameters`)
+``Disturbance``     a push on the arm (:mod:`limb_mpc.systems.plant.disturbances`)
+``MpcSettings``     the controller's settings (:mod:`limb_mpc.systems.control.mpc_settings`)
 ``sweep``           run a sweep file into a folder (:func:`limb_mpc.diagrams.sweep.run_sweep`)
 ``load_run``        a run folder as DataFrames (:mod:`limb_mpc.diagrams.tables`)
 ``load_sweep``      a sweep folder's ``results.csv`` as a typed DataFrame
@@ -42,9 +43,9 @@ _EXPORTS = {
     "simulate": ("limb_mpc.diagrams.simulation", "simulate"),
     "ClosedLoop": ("limb_mpc.scenarios.closed_loop", "ClosedLoop"),
     "closed_loop": ("limb_mpc.scenarios.closed_loop", "closed_loop"),
-    "ArmParameters": ("limb_mpc.systems.arm_parameters", "ArmParameters"),
-    "Disturbance": ("limb_mpc.systems.disturbances", "Disturbance"),
-    "MpcSettings": ("limb_mpc.systems.mpc_settings", "MpcSettings"),
+    "ArmParameters": ("limb_mpc.systems.body.arm_parameters", "ArmParameters"),
+    "Disturbance": ("limb_mpc.systems.plant.disturbances", "Disturbance"),
+    "MpcSettings": ("limb_mpc.systems.control.mpc_settings", "MpcSettings"),
     "sweep": ("limb_mpc.diagrams.sweep", "run_sweep"),
     "load_run": ("limb_mpc.diagrams.tables", "load_run"),
     "load_sweep": ("limb_mpc.diagrams.tables", "load_sweep"),

@@ -115,7 +115,7 @@ def _bad_input_kinds() -> tuple[type, ...]:
     are looked up among the imported ones: an error of a module never imported was not raised."""
     kinds = [_UsageError, ScenarioError]
     for module, name in (("limb_mpc.diagrams.run_folder", "RunFolderError"),
-                         ("limb_mpc.systems.kernel_build", "KernelEnvironmentError")):
+                         ("limb_mpc.systems.codegen.kernel_build", "KernelEnvironmentError")):
         if module in sys.modules:
             kinds.append(getattr(sys.modules[module], name))
     return tuple(kinds)
@@ -275,7 +275,7 @@ def _run(args) -> int:
     from limb_mpc.diagrams.pool import check_jobs
     from limb_mpc.diagrams.progress import RunProgress
     from limb_mpc.diagrams.runner import prepare_run, run_scenario
-    from limb_mpc.systems.kernels import check_environment
+    from limb_mpc.systems.codegen.kernels import check_environment
 
     check_environment()
     sets = [_parse_set(text) for text in args.sets]
@@ -317,7 +317,7 @@ def _sweep(args) -> int:
     from limb_mpc.diagrams.pool import check_jobs, default_jobs
     from limb_mpc.diagrams.sweep import ProgressLine, prepare_sweep, run_sweep
     from limb_mpc.diagrams.sweep_engines import check_scheduler
-    from limb_mpc.systems.kernels import check_environment
+    from limb_mpc.systems.codegen.kernels import check_environment
 
     check_environment()
     if args.jobs is not None:

@@ -2,7 +2,7 @@
 # amplitude 4 N; the three variants differ only in what the controller knows of it.
 description: |
   Case 2: sinusoidal 4 N, 10 Hz push at the elbow, 0.4-4.5 s; unknown vs measured vs known (thesis Table 6, Figures 11-12).
-  Force f(t) = 4 sin(2 pi 10 t) N along 90 deg (systems/disturbances.py). At dt = 0.05 s the controller samples the
+  Force f(t) = 4 sin(2 pi 10 t) N along 90 deg (systems/plant/disturbances.py). At dt = 0.05 s the controller samples the
   sine at its Nyquist rate: with phase 0 every point sample is zero, so a known force is previewed as its mean over each
   step (controller.known_force_sampling: mean, +-2.55 N).
 

@@ -18,9 +18,9 @@ from limb_mpc.scenarios.closed_loop import unreachable_targets
 from limb_mpc.scenarios.errors import ScenarioError, fail, labelled
 from limb_mpc.scenarios.schema import Scenario
 
-from limb_mpc.systems.disturbances import force_vector
-from limb_mpc.systems.dynamics import PointForce
-from limb_mpc.systems.fatigue_system import hold_beyond_strength
+from limb_mpc.systems.body.dynamics import PointForce
+from limb_mpc.systems.plant.disturbances import force_vector
+from limb_mpc.systems.plant.fatigue_system import hold_beyond_strength
 
 __all__ = ["validate_scenario", "check_file_name", "ACCURACY_FLOOR", "STIFFNESS_LIMIT"]
 
@@ -255,13 +255,13 @@ def _an_update_within(start: float, end: float, dt: float) -> bool:
 def _check_stiffness(s: Scenario, plant, q0: np.ndarray) -> None:
     """Refuse a loop faster than STIFFNESS_LIMIT / simulator.max_step_size (see there).
 
-    The observer's estimate obeys dr/dt = K (tau_ext - r) (systems.observer): its rate is its
-    gain K. The quick action's joint j adds a spring kp_j and a damper kd_j on an inertia whose
+    The observer's estimate obeys dr/dt = K (tau_ext - r) (systems.estimation.observer): its rate is
+    its gain K. The quick action's joint j adds a spring kp_j and a damper kd_j on an inertia whose
     (M^-1)_jj at initial_q bounds the loop's rates from below: the largest eigenvalue of
     M^-1 diag(kp) is at least kp_j (M^-1)_jj, so sqrt(kp_j (M^-1)_jj) (1/s, the natural
     frequency) and kd_j (M^-1)_jj (1/s) are rates the integrator must follow.
     """
-    from limb_mpc.systems import dynamics
+    from limb_mpc.systems.body import dynamics
 
     limit = STIFFNESS_LIMIT / s.simulator.max_step_size
     why = (f"{STIFFNESS_LIMIT:g} / simulator.max_step_size = {limit:.3g} 1/s: past it the "

@@ -24,13 +24,13 @@ import numpy as np
 from pydrake.systems.analysis import SimulatorConfig
 
 from limb_mpc.scenarios.schema import Scenario, default_simulator_config
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.fatigue import FatigueParameters
-from limb_mpc.systems.joint_stops import JointStops
-from limb_mpc.systems.mpc_settings import MpcSettings
-from limb_mpc.systems.posture import hand_position
-from limb_mpc.systems.strength import Strength
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.fatigue import FatigueParameters
+from limb_mpc.systems.body.joint_stops import JointStops
+from limb_mpc.systems.body.posture import hand_position
+from limb_mpc.systems.body.strength import Strength
+from limb_mpc.systems.control.mpc_settings import MpcSettings
+from limb_mpc.systems.plant.disturbances import Disturbance
 
 __all__ = ["ClosedLoop", "closed_loop", "UnreachableTargetWarning", "unreachable_targets"]
 

@@ -1,7 +1,7 @@
 # The 17 N unknown push of the thesis's Figure 21 (Sheth 2010, section 4.2) restated as what the
 # figure shows: a reach to a hand target, its posture predicted by posture prediction (Marler et
-# al. 2009; systems/posture.py, docs/posture.md) rather than the thesis's qd = 0, whose joint 2 is
-# beyond its limit. The figure gives neither the target nor the push's point, direction or timing;
+# al. 2009; systems/body/posture.py, docs/posture.md) rather than the thesis's qd = 0, whose joint 2
+# is beyond its limit. The figure gives neither the target nor the push's point, direction or timing;
 # the target here is forward at shoulder height, within comfortable reach of the 50th-percentile
 # limb, and the push is Case 1's (Table 6) at 17 N, as in push17n.
 description: |

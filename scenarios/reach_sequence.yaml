@@ -1,7 +1,7 @@
 # The thesis's limb reaching three hand targets in turn, the task the thesis's interface sets up
 # with "Use Current Posture" (section 3): each target's posture is predicted by posture prediction
-# (Marler et al. 2009; systems/posture.py, docs/posture.md) and becomes the controller's desired
-# state at its start time. A push acts during the second reach. Not a thesis case: the thesis
+# (Marler et al. 2009; systems/body/posture.py, docs/posture.md) and becomes the controller's
+# desired state at its start time. A push acts during the second reach. Not a thesis case: the thesis
 # shows single reaches only (Figure 21).
 description: |
   The 50th-percentile arm reaches three hand targets in turn (0, 2 and 4 s); a 10 N push up on the forearm acts during the second reach, 2.5-3.5 s.

@@ -14,12 +14,12 @@ from limb_mpc.scenarios.schema import (ARM_PRESETS, ARM_SEGMENTS, DEFAULT_PRESET
                                        ArmConfig, DesiredConfig, ReachStep, Scenario, Variant)
 from limb_mpc.scenarios.type_check import optional_inner, schema_fields
 from limb_mpc.scenarios.yaml_io import flow_yaml
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.fatigue import FatigueConfig
-from limb_mpc.systems.joint_stops import JointStopsConfig
-from limb_mpc.systems.strength import StrengthConfig
-from limb_mpc.systems.mpc import MpcSettings, ObserverSettings, QuickActionSettings
-from limb_mpc.systems.sensing import SensingSettings
+from limb_mpc.systems.body.fatigue import FatigueConfig
+from limb_mpc.systems.body.joint_stops import JointStopsConfig
+from limb_mpc.systems.body.strength import StrengthConfig
+from limb_mpc.systems.control.mpc import MpcSettings, ObserverSettings, QuickActionSettings
+from limb_mpc.systems.estimation.sensing import SensingSettings
+from limb_mpc.systems.plant.disturbances import Disturbance
 
 __all__ = ["schema_reference", "schema_keys", "field_doc", "SECTIONS"]
 
@@ -164,7 +164,7 @@ def schema_reference() -> str:
             lines += ["A file without `variants` is one variant named `base`.", ""]
         if schema is DesiredConfig:
             lines += ["Instead of `desired_q`, the posture the hand reaches a target with, "
-                      "predicted by `limb_mpc.systems.posture.predict_posture` (Marler et al. "
+                      "predicted by `limb_mpc.systems.body.posture.predict_posture` (Marler et al. "
                       "2009; the weights and their sources: docs/posture.md). One `target`, or "
                       "`reaches`, targets or postures each active from its `start`.", ""]
         lines += _table(prefix, schema, defaults) + [""]

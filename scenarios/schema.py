@@ -31,13 +31,13 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.disturbances import Disturbance
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.fatigue import FatigueConfig, FatigueParameters
+from limb_mpc.systems.body.joint_stops import JointStops, JointStopsConfig
+from limb_mpc.systems.body.strength import Strength, StrengthConfig
+from limb_mpc.systems.control.mpc import MpcSettings
 from limb_mpc.systems.field_doc import doc
-from limb_mpc.systems.fatigue import FatigueConfig, FatigueParameters
-from limb_mpc.systems.joint_stops import JointStops, JointStopsConfig
-from limb_mpc.systems.strength import Strength, StrengthConfig
-from limb_mpc.systems.mpc import MpcSettings
+from limb_mpc.systems.plant.disturbances import Disturbance
 from pydrake.systems.analysis import SimulatorConfig
 
 # No ``from __future__ import annotations`` here: yaml_load_typed reads the field types of these
@@ -215,7 +215,7 @@ class ReachStep:
 
 @dataclass
 class DesiredConfig:
-    """The desired state as hand targets (systems.posture.predict_posture), instead of
+    """The desired state as hand targets (systems.body.posture.predict_posture), instead of
     ``desired_q``: one ``target``, or ``reaches``, a list of targets or postures with the times
     they become active. The other keys are the posture prediction's options, shared by every
     target (defaults: docs/posture.md)."""
@@ -294,7 +294,7 @@ SIMULATOR_DOCS = {
 @dataclass
 class Scenario:
     """One simulation of the closed loop of thesis Figure 1. Defaults are the thesis's (Table 5:
-    from rest at q0 toward qd = 0 for 5 s; Table 4 limb; the controller of systems.mpc)."""
+    from rest at q0 toward qd = 0 for 5 s; Table 4 limb; the controller of systems.control.mpc)."""
 
     description: str = field(default="", metadata=doc(
         "", "text", "what the scenario shows; `limb-mpc list` prints its first line"))

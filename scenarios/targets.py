@@ -1,7 +1,7 @@
 """A scenario's hand targets turned into desired postures, once per load.
 
 ``desired: {target: [x, y], ...}`` (or ``desired.reaches``, a reaching task) is resolved here
-into joint angles by :func:`limb_mpc.systems.posture.predict_posture` on the simulated arm:
+into joint angles by :func:`limb_mpc.systems.body.posture.predict_posture` on the simulated arm:
 ``desired_q`` becomes the first posture, and each target's posture is recorded in its
 ``predicted_q``, which the resolved ``scenario.yaml`` keeps. The prediction runs again on every
 load (it is seeded, so a rerun gets the same bits), so an edited target, arm or weight never runs
@@ -19,9 +19,9 @@ import numpy as np
 
 from limb_mpc.scenarios.errors import ScenarioError, fail
 from limb_mpc.scenarios.schema import DesiredConfig, Scenario
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.posture import (SOLVERS, PostureWeights, TargetOutOfReachError,
-                                      TargetOutOfReachWarning, predict_posture)
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.posture import (SOLVERS, PostureWeights, TargetOutOfReachError,
+                                           TargetOutOfReachWarning, predict_posture)
 
 __all__ = ["resolve_desired", "MAX_STARTS"]
 

@@ -7,7 +7,7 @@ import numpy as np
 from limb_mpc.scenarios.schema import ARM_FIELDS, BASE_VARIANT, DEFAULT_PRESET, Scenario
 from limb_mpc.scenarios.type_check import schema_fields
 from limb_mpc.scenarios.yaml_io import dump_yaml
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.body.arm_parameters import ArmParameters
 
 __all__ = ["scenario_data", "resolved_document"]
 

@@ -8,9 +8,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.disturbances import link_segment
-from limb_mpc.systems.dynamics import PointForce
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.dynamics import PointForce
+from limb_mpc.systems.plant.disturbances import link_segment
 
 NUM_STATES = 100
 

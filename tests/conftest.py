@@ -2,8 +2,8 @@
 thesis's limb and initial posture are fixtures, defined once.
 
 Tests import helpers from helper modules (``tests/arms.py``, ``tests/synthetic_runs.py``,
-``tests/browser.py``, ``limb_mpc.systems.multibody_reference``), never from another test module.
-``python -m pytest -q -m "not slow"`` runs all but the slow tests (the markers are registered in
+``tests/browser.py``, ``limb_mpc.systems.body.multibody_reference``), never from another test
+module. ``python -m pytest -q -m "not slow"`` runs all but the slow tests (the markers are registered in
 pyproject.toml; tests/README.md says what each means).
 """
 
@@ -16,7 +16,7 @@ import pytest
 from hypothesis import settings
 
 from limb_mpc.scenarios.schema import THESIS_INITIAL_Q
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.body.arm_parameters import ArmParameters
 
 # CI runs the same examples every time, so a red run can be replayed exactly.
 settings.register_profile("ci", derandomize=True, print_blob=True)

@@ -10,7 +10,7 @@ import yaml
 
 from limb_mpc.diagrams import metrics
 from limb_mpc.diagrams.run_folder import write_run
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.body.arm_parameters import ArmParameters
 
 THESIS_Q0 = np.array([1.39623, -0.6108, 0.26179])
 # A reach posture of the 7-joint arm, inside its joint limits.

@@ -8,8 +8,8 @@ from PIL import Image
 
 from limb_mpc.diagrams import animation
 from limb_mpc.diagrams.run_folder import animations_folder
-from limb_mpc.systems import dynamics
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
 from tests.synthetic_runs import make_run_folder
 
 SPATIAL = ArmParameters.spatial_arm_7dof()

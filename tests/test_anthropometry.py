@@ -6,7 +6,7 @@ import pytest
 
 from limb_mpc.scenarios.errors import ScenarioError
 from limb_mpc.scenarios.loading import load_and_validate
-from limb_mpc.systems.arm_parameters import DE_LEVA_SEGMENTS, ArmParameters
+from limb_mpc.systems.body.arm_parameters import DE_LEVA_SEGMENTS, ArmParameters
 
 SEGMENTS = ("upper arm", "forearm", "hand")
 # de Leva (1996) Table 4, read independently of the module's table: (length mm over the mean

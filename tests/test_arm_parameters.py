@@ -9,7 +9,7 @@ import re
 import numpy as np
 import pytest
 
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.body.arm_parameters import ArmParameters
 
 LENGTH = [0.29827, 0.247374, 0.1717]  # m
 MASS = [2.8, 0.6, 0.1]  # kg

@@ -28,17 +28,17 @@ from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
 import limb_mpc.diagrams.runner
-from limb_mpc.scenarios import bundled_scenarios
 from limb_mpc.cli import main
 from limb_mpc.diagrams.runner import run_scenario
+from limb_mpc.scenarios import bundled_scenarios
 from limb_mpc.scenarios.errors import ScenarioError
 from limb_mpc.scenarios.key_paths import format_key_path
 from limb_mpc.scenarios.loading import load_and_validate, load_scenario
 from limb_mpc.scenarios.schema import ArmConfig, Scenario
 from limb_mpc.scenarios.writing import scenario_data
 from limb_mpc.scenarios.yaml_io import dump_yaml, parse_yaml_value, read_scenario_file
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.mpc import MpcSettings
+from limb_mpc.systems.control.mpc import MpcSettings
+from limb_mpc.systems.plant.disturbances import Disturbance
 
 CASE1 = bundled_scenarios()["case1"]
 CASE1_TEXT = CASE1.read_text(encoding="utf-8")

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 import limb_mpc.diagrams.runner
-from limb_mpc.scenarios import bundled_scenarios, bundled_sweeps
 from limb_mpc.cli import main
 from limb_mpc.diagrams.run_folder import (FATIGUE_ARRAY_KEYS, OBSERVER_ARRAY_KEYS,
                                           OPTIONAL_ARRAY_KEYS)
 from limb_mpc.diagrams.runner import ARRAY_KEYS
-from limb_mpc.systems.mpc_status import SolverStatus
+from limb_mpc.scenarios import bundled_scenarios, bundled_sweeps
+from limb_mpc.systems.control.mpc_status import SolverStatus
 
 # A short Case 1 whose push starts inside the run, so the three kinds differ.
 SHORT = ["--set", "duration=0.3", "--set", "disturbances[0].start=0.1"]

@@ -9,9 +9,9 @@ from pydrake.systems.analysis import SimulatorConfig
 from limb_mpc.diagrams.simulation import (UnreachableTargetWarning, build_diagram, simulate,
                                           state_divergence)
 from limb_mpc.scenarios.closed_loop import ClosedLoop
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.mpc import MpcSettings
-from limb_mpc.systems.mpc_status import SolverStatus
+from limb_mpc.systems.control.mpc import MpcSettings
+from limb_mpc.systems.control.mpc_status import SolverStatus
+from limb_mpc.systems.plant.disturbances import Disturbance
 
 QD = np.zeros(3)
 CASE1 = dict(profile="constant", magnitude=4.0, direction_deg=90.0, link=1, distance=0.29827,

@@ -6,9 +6,9 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
 from limb_mpc.diagrams.simulation import build_diagram, default_simulator_config
 from limb_mpc.scenarios.closed_loop import ClosedLoop
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.mpc_settings import MpcSettings
-from limb_mpc.systems.mpc_status import SolverStatus
+from limb_mpc.systems.control.mpc_settings import MpcSettings
+from limb_mpc.systems.control.mpc_status import SolverStatus
+from limb_mpc.systems.plant.disturbances import Disturbance
 
 # Case 1's unknown 4 N push up at the elbow, brought forward so a short run sees it.
 PUSH = dict(profile="constant", magnitude=4.0, direction_deg=90.0, link=1, distance=0.29827,

@@ -17,9 +17,9 @@ import re
 import numpy as np
 import pytest
 
-from limb_mpc.diagrams.metrics import variant_metrics
 from limb_mpc.cli import main
-from limb_mpc.systems.mpc_status import SolverStatus
+from limb_mpc.diagrams.metrics import variant_metrics
+from limb_mpc.systems.control.mpc_status import SolverStatus
 
 pytestmark = pytest.mark.slow
 

@@ -14,18 +14,18 @@ from pydrake.common.value import AbstractValue
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.disturbances import (
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.dynamics import (PointForce, generalized_force, point_at_distance,
+                                            point_jacobian)
+from limb_mpc.systems.control.mpc import MpcSettings
+from limb_mpc.systems.control.mpc_problem import MpcProblem
+from limb_mpc.systems.plant.disturbances import (
     Disturbance,
     DisturbanceSource,
     force_magnitude,
     force_vector,
     mean_force_vector,
 )
-from limb_mpc.systems.dynamics import (PointForce, generalized_force, point_at_distance,
-                                      point_jacobian)
-from limb_mpc.systems.mpc import MpcSettings
-from limb_mpc.systems.mpc_problem import MpcProblem
 
 # Module-level helpers and tables below need the thesis limb before any fixture exists.
 LIMB = ArmParameters.upper_limb_50th()
@@ -34,7 +34,7 @@ ELBOW = 0.29827  # thesis Table 6: the end of link 1
 
 
 def sampled_forces(d: Disturbance, times: np.ndarray) -> np.ndarray:
-    """The force law of systems/disturbances.py written out again, vectorised over times:
+    """The force law of systems/plant/disturbances.py written out again, vectorised over times:
     (len(times), 3).
 
     An oracle for the means that is fast enough for 1e5-point quadratures; it is itself checked
@@ -690,8 +690,8 @@ def test_a_point_on_the_spatial_arms_forearm_is_valid_and_applied_there():
 
 
 def test_link_segment_runs_from_the_proximal_frames_origin_to_the_links_own():
-    from limb_mpc.systems.disturbances import link_segment
-    from limb_mpc.systems.dynamics import link_poses
+    from limb_mpc.systems.body.dynamics import link_poses
+    from limb_mpc.systems.plant.disturbances import link_segment
 
     np.testing.assert_allclose(link_segment(LIMB, 2)[0], [-LIMB.a[1], 0.0, 0.0], atol=1e-15)
     start, end = link_segment(SPATIAL, FOREARM)
@@ -776,9 +776,9 @@ def test_the_arm_given_pushes_as_a_function_of_time_moves_as_multibody_plant_doe
     times that function gives them, on top of the applied_force port's, on a link with a
     compiled Jacobian and on one without: MultibodyPlant's forward dynamics under the same
     torque and the pushes acting at each time."""
-    from limb_mpc.systems import kernels
-    from limb_mpc.systems.arm_system import RecursiveLagrangianArm
-    from limb_mpc.systems.multibody_reference import PlantOracle
+    from limb_mpc.systems.body.multibody_reference import PlantOracle
+    from limb_mpc.systems.codegen import kernels
+    from limb_mpc.systems.plant.arm_system import RecursiveLagrangianArm
 
     params = ArmParameters.spatial_arm_7dof()
     on_port = PointForce(5, (0.0, -0.12, 0.01), (1.0, 8.0, 6.0))

@@ -10,8 +10,8 @@ import pytest
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.symbolic import Evaluate, Expression, Variable
 
-from limb_mpc.systems import dynamics
-from limb_mpc.systems.dynamics import PointForce
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.dynamics import PointForce
 from tests.arms import ARMS, random_states, relative_error
 
 STEP = 1e-6  # central differences: truncation ~ STEP^2, round-off ~ 1e-16 / STEP

@@ -1,6 +1,6 @@
-"""The recursive Lagrangian (systems/dynamics.py) against Drake's MultibodyPlant built from the same
-DH table (limb_mpc.systems.multibody_reference), the independent oracle of docs/formulation.md
-("The equation of motion and the recursion").
+"""The recursive Lagrangian (systems/body/dynamics.py) against Drake's MultibodyPlant built from the
+same DH table (limb_mpc.systems.body.multibody_reference), the independent oracle of
+docs/formulation.md ("The equation of motion and the recursion").
 
 Every quantity is compared at the same random states (one seeded generator, ``random_states``),
 for the thesis's planar limb, the 7-joint spatial arm and a generic random DH arm, with the
@@ -15,11 +15,11 @@ import pytest
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
 
-from limb_mpc.systems import dynamics
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.dynamics import PointForce
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.dynamics import PointForce
 from tests.arms import ARMS, random_states, relative_error
-from limb_mpc.systems.multibody_reference import PlantOracle, build_multibody_plant
+from limb_mpc.systems.body.multibody_reference import PlantOracle, build_multibody_plant
 
 TOLERANCE = 1e-10
 
@@ -175,7 +175,7 @@ def test_push_at_a_point_on_the_spatial_arms_forearm_matches_multibody_plant():
     """A disturbance given by ``point`` and a 3-D ``direction`` on the 7-joint arm's forearm
     (whose length is d_5, so no ``distance`` reaches between its ends): the J^T F the plant
     applies equals MultibodyPlant's and the finite-difference virtual work of the force."""
-    from limb_mpc.systems.disturbances import Disturbance, force_vector, point_force
+    from limb_mpc.systems.plant.disturbances import Disturbance, force_vector, point_force
 
     params = ArmParameters.spatial_arm_7dof()
     plant = PlantOracle(params)

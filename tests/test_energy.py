@@ -1,4 +1,4 @@
-"""Energy as the oracle for the whole plant: the arm's LeafSystem (systems/arm_system.py)
+"""Energy as the oracle for the whole plant: the arm's LeafSystem (systems/plant/arm_system.py)
 integrated by Drake's Simulator with error control.
 
 * Passive (zero torque) under gravity, kinetic + potential energy is conserved: the drift is at
@@ -21,10 +21,10 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorC
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource, LogVectorOutput
 
-from limb_mpc.systems import dynamics
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.arm_system import RecursiveLagrangianArm
-from limb_mpc.systems.dynamics import PointForce
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.dynamics import PointForce
+from limb_mpc.systems.plant.arm_system import RecursiveLagrangianArm
 from tests.arms import ARMS, random_states
 
 DURATION = 2.0  # s

@@ -1,5 +1,5 @@
-"""Fatigue (systems/fatigue.py, systems/fatigue_system.py): the three-compartment model against
-its closed-form solution, the Drake system against the model, the endurance times against the
+"""Fatigue (systems/body/fatigue.py, systems/plant/fatigue_system.py): the three-compartment model
+against its closed-form solution, the Drake system against the model, the endurance times against the
 published curves (Frey-Law, Looft & Heitsman 2012; Frey-Law & Avin 2010), the muscles' metrics,
 bad input, and the feature from YAML, --set, the command line and Python."""
 
@@ -17,11 +17,11 @@ from limb_mpc.diagrams.human_metrics import human_metrics
 from limb_mpc.diagrams.simulation import simulate
 from limb_mpc.scenarios.errors import ScenarioError
 from limb_mpc.scenarios.loading import load_and_validate
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.fatigue import (
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.fatigue import (
     FREY_LAW_2012, FatigueConfig, endurance_time, power_model_endurance)
-from limb_mpc.systems.fatigue_system import MuscleFatigue
+from limb_mpc.systems.plant.disturbances import Disturbance
+from limb_mpc.systems.plant.fatigue_system import MuscleFatigue
 
 INTENSITIES = np.arange(1, 10) / 10
 L = 10.0

@@ -7,9 +7,9 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from limb_mpc.diagrams.simulation import simulate
-from limb_mpc.systems.arm_system import RecursiveLagrangianArm
-from limb_mpc.systems.mpc import ModelPredictiveController, MpcSettings
-from limb_mpc.systems.mpc_status import Attempt, SolverStatus
+from limb_mpc.systems.control.mpc import ModelPredictiveController, MpcSettings
+from limb_mpc.systems.control.mpc_status import Attempt, SolverStatus
+from limb_mpc.systems.plant.arm_system import RecursiveLagrangianArm
 
 
 

@@ -10,8 +10,8 @@ from limb_mpc.diagrams import metrics
 from limb_mpc.diagrams.plots import key_label, plot_run, plot_sweep
 from limb_mpc.diagrams.run_folder import write_run
 from limb_mpc.scenarios.reference import field_doc
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.plant.disturbances import Disturbance
 from tests.synthetic_runs import arm_data, synthetic_variant
 
 

@@ -1,4 +1,4 @@
-"""The joint stops (systems/joint_stops.py): zero inside the range, the specified rise past it,
+"""The joint stops (systems/body/joint_stops.py): zero inside the range, the specified rise past it,
 exact derivatives (finite differences), energy conserved by the stiffness and dissipated by the
 damping on the whole plant (Drake's integrator, the dynamics' own energy functions as the
 oracle), and reachable from YAML, --set, the command line and Python."""
@@ -12,12 +12,12 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 from limb_mpc.cli import main
 from limb_mpc.scenarios.errors import ScenarioError
 from limb_mpc.scenarios.loading import load_and_validate
-from limb_mpc.systems import dynamics
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.arm_system import RecursiveLagrangianArm
-from limb_mpc.systems.joint_stops import (
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.joint_stops import (
     JointStops, JointStopsConfig, passive_moment, passive_moment_derivatives,
     stop_potential_energy)
+from limb_mpc.systems.plant.arm_system import RecursiveLagrangianArm
 
 
 def stops_of(arm, stiffness=200.0, damping=1.5, band=0.05) -> JointStops:
@@ -187,9 +187,9 @@ def test_the_controllers_model_holds_the_stops_with_exact_gradients(limb):
     arm), and its gradient matches central differences."""
     from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
 
-    from limb_mpc.systems.mpc_problem import MpcProblem
-    from limb_mpc.systems.mpc_settings import MpcSettings
-    from limb_mpc.systems.mpc_solvers import NlpSolver
+    from limb_mpc.systems.control.mpc_problem import MpcProblem
+    from limb_mpc.systems.control.mpc_settings import MpcSettings
+    from limb_mpc.systems.control.mpc_solvers import NlpSolver
 
     stops = stops_of(limb, stiffness=400.0, damping=3.0, band=0.05)
     with_stops = NlpSolver(MpcProblem(limb, MpcSettings(window_steps=3), joint_stops=stops))

@@ -1,5 +1,5 @@
-"""Specification of the compiled-kernel cache under hostile conditions (systems.kernel_build,
-driven through the evaluators of systems.kernels): a damaged, truncated, foreign or wrong-kind
+"""Specification of the compiled-kernel cache under hostile conditions
+(systems.codegen.kernel_build, driven through the evaluators of systems.codegen.kernels): a damaged, truncated, foreign or wrong-kind
 library is found without loading it into the run, removed and rebuilt once; a compiler that
 hangs, lies or is stopped leaves nothing behind and the run goes on in numpy with one notice; a
 cache folder that cannot be used is replaced by a private one; the environment is checked before
@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 
 from limb_mpc import cli
-from limb_mpc.systems import kernel_build, kernels
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.codegen import kernel_build, kernels
 
 pytestmark = [pytest.mark.slow, pytest.mark.kernel_cache,
               pytest.mark.skipif(kernel_build.compiler_available() is None,
@@ -284,8 +284,8 @@ def test_a_full_folder_where_a_library_should_be_gives_a_private_cache(cache, mo
 
 STOPPED_BUILD = """
 import sys
-from limb_mpc.systems import kernels
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.codegen import kernels
+from limb_mpc.systems.body.arm_parameters import ArmParameters
 from limb_mpc.diagrams.stopping import stop_signals_raise
 with stop_signals_raise():
     try:
@@ -364,8 +364,8 @@ def test_a_compiler_with_flags_is_honoured_and_keyed_apart(cache, monkeypatch):
 def test_limb_mpc_kernel_numpy_overrides_a_scenarios_compiled_residual(cache, monkeypatch):
     from limb_mpc.diagrams.simulation import build_diagram
     from limb_mpc.scenarios.closed_loop import ClosedLoop
-    from limb_mpc.systems.disturbances import Disturbance
-    from limb_mpc.systems.mpc import MpcSettings
+    from limb_mpc.systems.control.mpc import MpcSettings
+    from limb_mpc.systems.plant.disturbances import Disturbance
 
     monkeypatch.setenv("LIMB_MPC_KERNEL", "numpy")
     push = Disturbance(kind="measured", magnitude=4.0, direction_deg=90.0, link=1,
@@ -393,8 +393,8 @@ def test_a_warm_cache_loads_its_libraries_without_importing_casadi(cache):
     docs/formulation.md, "The compiled kernels")."""
     point = (-0.1, 0.0, 0.0)
     code = ("import sys\n"
-            "from limb_mpc.systems import kernels\n"
-            "from limb_mpc.systems.arm_parameters import ArmParameters\n"
+            "from limb_mpc.systems.codegen import kernels\n"
+            "from limb_mpc.systems.body.arm_parameters import ArmParameters\n"
             f"found = kernels.compile_for(ArmParameters.upper_limb_50th(), [(1, {point})],\n"
             f"                            modelled=[(1, {point})], observer=True)\n"
             "print(found.forward_dynamics.backend, found.residual.backend,\n"
@@ -506,7 +506,7 @@ def test_the_compiler_identity_is_part_of_the_key(cache, tmp_path, monkeypatch):
 REAL_COMPILE = """
 import sys
 from pathlib import Path
-from limb_mpc.systems import kernel_build
+from limb_mpc.systems.codegen import kernel_build
 from limb_mpc.diagrams.stopping import stop_signals_raise
 build = Path(sys.argv[1])
 with stop_signals_raise():
@@ -543,8 +543,8 @@ def test_sigterm_during_a_real_compile_kills_cc1_and_removes_the_build_folder(ca
 
 CACHED_LOAD = """
 import sys
-from limb_mpc.systems import kernels
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.codegen import kernels
+from limb_mpc.systems.body.arm_parameters import ArmParameters
 evaluator = kernels.ForwardDynamicsEvaluator(ArmParameters.upper_limb_50th(), "compiled")
 print(evaluator.backend, "casadi" in sys.modules)
 """

@@ -1,17 +1,18 @@
-"""The generated evaluators of the dynamics (systems.kernels) against independent references:
-Drake's MultibodyPlant for the residual and the forward dynamics, central finite differences for
+"""The generated evaluators of the dynamics (systems.codegen.kernels) against independent
+references: Drake's MultibodyPlant for the residual and the forward dynamics, central finite differences for
 the Jacobians, on the thesis limb, the 7-joint spatial arm and a random 5-joint DH arm, for both
 backends (compiled and numpy)."""
 
 import numpy as np
 import pytest
 
-from limb_mpc.systems import dynamics, kernel_build, kernels
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.disturbances import link_segment
-from limb_mpc.systems.mpc import ModelPredictiveController, MpcSettings
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.codegen import kernel_build, kernels
+from limb_mpc.systems.control.mpc import ModelPredictiveController, MpcSettings
+from limb_mpc.systems.plant.disturbances import link_segment
 from tests.arms import random_dh_arm
-from limb_mpc.systems.multibody_reference import PlantOracle
+from limb_mpc.systems.body.multibody_reference import PlantOracle
 
 ARMS = {
     "thesis_limb": ArmParameters.upper_limb_50th,
@@ -142,7 +143,7 @@ def test_an_unknown_backend_is_refused_naming_the_variable(monkeypatch):
 
 def test_numpy_and_compiled_controllers_give_the_same_closed_loop():
     from limb_mpc.diagrams.simulation import simulate
-    from limb_mpc.systems.disturbances import Disturbance
+    from limb_mpc.systems.plant.disturbances import Disturbance
 
     params = ArmParameters.upper_limb_50th()
     push = Disturbance(kind="measured", magnitude=4.0, direction_deg=90.0, link=1,
@@ -189,7 +190,7 @@ def test_the_arm_derivative_with_an_expected_push_equals_multibody_plant():
     of) equals MultibodyPlant's forward dynamics under the same torque and push."""
     from pydrake.common.value import AbstractValue
 
-    from limb_mpc.systems.arm_system import RecursiveLagrangianArm
+    from limb_mpc.systems.plant.arm_system import RecursiveLagrangianArm
 
     params = ArmParameters.spatial_arm_7dof()
     push = dynamics.PointForce(5, (0.0, -0.12, 0.01), (1.0, 8.0, 6.0))

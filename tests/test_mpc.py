@@ -6,13 +6,13 @@ import pytest
 from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, InitializeAutoDiff
 from pydrake.solvers import MathematicalProgramResult
 
-from limb_mpc.systems import dynamics
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.mpc import ModelPredictiveController, MpcSettings
-from limb_mpc.systems.mpc_policy import solve_with_retries
-from limb_mpc.systems.mpc_problem import MpcProblem
-from limb_mpc.systems.mpc_solvers import NlpSolver, SolveOutcome, make_solver
-from limb_mpc.systems.mpc_status import Attempt, SolverStatus
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.control.mpc import ModelPredictiveController, MpcSettings
+from limb_mpc.systems.control.mpc_policy import solve_with_retries
+from limb_mpc.systems.control.mpc_problem import MpcProblem
+from limb_mpc.systems.control.mpc_solvers import NlpSolver, SolveOutcome, make_solver
+from limb_mpc.systems.control.mpc_status import Attempt, SolverStatus
+from limb_mpc.systems.plant.disturbances import Disturbance
 
 CASE1 = dict(profile="constant", magnitude=4.0, direction_deg=90.0, link=1, distance=0.29827,
              start=0.4, end=4.5)
@@ -456,7 +456,7 @@ def test_description_maps_and_residual_inputs_give_the_programs_residual(limb):
     """A solver that writes the residual itself from the description (its state maps, forces and
     torque offset, and kernels.dynamics_residual) gets the problem's own residual; the offset is
     the observer's estimate less the J^T F of the modelled push at the measured posture."""
-    from limb_mpc.systems import kernels
+    from limb_mpc.systems.codegen import kernels
 
     measured = Disturbance(**CASE1, kind="measured")
     problem = MpcProblem(limb, MpcSettings(window_steps=3), measured=[measured])

@@ -10,11 +10,12 @@ from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
 from limb_mpc.diagrams.simulation import build_diagram, simulate
 from limb_mpc.scenarios.closed_loop import ClosedLoop
-from limb_mpc.systems import dynamics, kernels
-from limb_mpc.systems.arm_system import RecursiveLagrangianArm
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.mpc import MpcSettings, ObserverSettings
-from limb_mpc.systems.observer import DisturbanceObserver
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.codegen import kernels
+from limb_mpc.systems.control.mpc import MpcSettings, ObserverSettings
+from limb_mpc.systems.estimation.observer import DisturbanceObserver
+from limb_mpc.systems.plant.arm_system import RecursiveLagrangianArm
+from limb_mpc.systems.plant.disturbances import Disturbance
 
 GAIN = 20.0
 ELBOW_PUSH = dynamics.PointForce(1, (0.0, 0.0, 0.0), (0.0, 4.0, 0.0))  # 4 N up at the elbow
@@ -152,7 +153,7 @@ def test_a_run_with_the_observer_saves_its_estimate_the_true_torque_and_a_figure
     import json
 
     from limb_mpc.diagrams.runner import run_scenario
-    from limb_mpc.systems.multibody_reference import PlantOracle
+    from limb_mpc.systems.body.multibody_reference import PlantOracle
 
     out = tmp_path / "case1"
     run_scenario("case1", out=out, variants=["unknown", "estimated"], jobs=1,

@@ -11,7 +11,7 @@ from PIL import Image
 
 from limb_mpc.diagrams import plots
 from limb_mpc.diagrams.run_folder import load_run
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.body.arm_parameters import ArmParameters
 from tests.synthetic_runs import make_run_folder
 
 REPO = Path(__file__).resolve().parents[1]

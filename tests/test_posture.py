@@ -1,6 +1,6 @@
-"""Posture prediction (systems/posture.py): the hand at the target by Drake's MultibodyPlant's
-kinematics of the same DH arm (limb_mpc.systems.multibody_reference), not by our own recursion; the
-joint limits; the objective's terms; the several starts; the clean error of a target out of
+"""Posture prediction (systems/body/posture.py): the hand at the target by Drake's MultibodyPlant's
+kinematics of the same DH arm (limb_mpc.systems.body.multibody_reference), not by our own recursion;
+the joint limits; the objective's terms; the several starts; the clean error of a target out of
 reach."""
 
 import warnings
@@ -10,11 +10,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.posture import (DISCOMFORT_G, PostureWeights, TargetOutOfReachError,
-                                      TargetOutOfReachWarning, hand_position, neutral_posture,
-                                      objective_terms, predict_posture)
-from limb_mpc.systems.multibody_reference import PlantOracle
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.multibody_reference import PlantOracle
+from limb_mpc.systems.body.posture import (DISCOMFORT_G, PostureWeights, TargetOutOfReachError,
+                                           TargetOutOfReachWarning, hand_position, neutral_posture,
+                                           objective_terms, predict_posture)
 
 HAND_TOLERANCE = 1e-6  # m, the issue's "hand at the target"
 

@@ -6,11 +6,11 @@ from hypothesis import HealthCheck, Phase, given, settings, strategies as st
 from pydrake.autodiffutils import AutoDiffXd
 
 from limb_mpc.diagrams.simulation import simulate
-from limb_mpc.systems import dynamics
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.mpc import MpcSettings
-from limb_mpc.systems.mpc_status import SolverStatus
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.control.mpc import MpcSettings
+from limb_mpc.systems.control.mpc_status import SolverStatus
+from limb_mpc.systems.plant.disturbances import Disturbance
 
 # The strategies below are built at import, before any fixture exists, so they read the limb here.
 LIMB = ArmParameters.upper_limb_50th()

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from limb_mpc.diagrams.simulation import simulate
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.mpc import ModelPredictiveController, MpcSettings, QuickActionSettings
+from limb_mpc.systems.control.mpc import ModelPredictiveController, MpcSettings, QuickActionSettings
+from limb_mpc.systems.plant.disturbances import Disturbance
 
 GAINS = QuickActionSettings(kp=[60.0, 30.0, 2.0], kd=[3.0, 1.5, 0.05])
 

@@ -1,5 +1,5 @@
-"""Reaching tasks: a desired state that changes over time (systems/desired_state.py, a scenario's
-``desired.reaches``), the bundled ``reach_sequence`` and ``percentiles_reach``, and the figures
+"""Reaching tasks: a desired state that changes over time (systems/plant/desired_state.py, a
+scenario's ``desired.reaches``), the bundled ``reach_sequence`` and ``percentiles_reach``, and the figures
 that mark each target."""
 
 import numpy as np
@@ -7,12 +7,12 @@ import pytest
 
 from limb_mpc.diagrams.animation import animate_run
 from limb_mpc.diagrams.run_folder import load_run
+from limb_mpc.diagrams.runner import run_scenario
 from limb_mpc.scenarios.errors import ScenarioError
 from limb_mpc.scenarios.loading import load_and_validate
-from limb_mpc.diagrams.runner import run_scenario
-from limb_mpc.systems.desired_state import DesiredStateSchedule
-from limb_mpc.systems.posture import hand_position
-from limb_mpc.systems.multibody_reference import PlantOracle
+from limb_mpc.systems.body.multibody_reference import PlantOracle
+from limb_mpc.systems.body.posture import hand_position
+from limb_mpc.systems.plant.desired_state import DesiredStateSchedule
 
 
 def test_the_schedule_outputs_the_posture_active_at_each_time():

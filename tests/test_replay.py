@@ -12,8 +12,8 @@ from PIL import Image, ImageChops
 from limb_mpc.cli import main
 from limb_mpc.diagrams import replay
 from limb_mpc.diagrams.run_folder import RunFolderError, load_run
-from limb_mpc.systems import dynamics
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
 from tests import browser
 from tests.synthetic_runs import SPATIAL_Q0, make_run_folder
 

@@ -14,8 +14,8 @@ from limb_mpc.diagrams.run_folder import (ARRAY_KEYS, FATIGUE_ARRAY_KEYS, OBSERV
                                           RUN_FILES, SCENARIO_FILE, TIMESERIES_FILE, animations_folder,
                                           RunFolderError, load_run, write_run)
 from limb_mpc.diagrams.runner import run_scenario
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.mpc_status import SolverStatus
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.control.mpc_status import SolverStatus
 from tests.synthetic_runs import arm_data, make_run_folder, synthetic_variant
 
 SHORT = [("duration", 0.3)]  # s: enough for a few controller updates

@@ -12,9 +12,9 @@ from limb_mpc.diagrams.sweep import read_results, run_sweep
 from limb_mpc.scenarios.checks import STIFFNESS_LIMIT
 from limb_mpc.scenarios.loading import load_and_validate
 from limb_mpc.scenarios.work import RunBudget, run_budget
-from limb_mpc.systems import dynamics
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.mpc import MpcSettings
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.control.mpc import MpcSettings
 
 Q0 = np.array([1.39623, -0.6108, 0.26179])
 QD = np.array([0.0, -0.218, 0.0])

@@ -10,12 +10,12 @@ import yaml
 
 from limb_mpc.diagrams import metrics
 from limb_mpc.diagrams.run_folder import load_run
+from limb_mpc.diagrams.runner import run_scenario
 from limb_mpc.scenarios.errors import ScenarioError
 from limb_mpc.scenarios.loading import load_and_validate, resolve
-from limb_mpc.diagrams.runner import run_scenario
 from limb_mpc.scenarios.writing import scenario_data
-from limb_mpc.systems.posture import TargetOutOfReachError, hand_position, predict_posture
-from limb_mpc.systems.multibody_reference import PlantOracle
+from limb_mpc.systems.body.multibody_reference import PlantOracle
+from limb_mpc.systems.body.posture import TargetOutOfReachError, hand_position, predict_posture
 
 TARGET = [0.45, 0.35]  # m, in reach of the thesis limb
 
@@ -95,7 +95,7 @@ def test_a_bad_target_names_its_key(tmp_path):
 
 def test_the_seven_joint_arm_takes_a_target_without_a_desired_q(tmp_path):
     arm_posture = np.array([0.6, 0.3, 0.2, -1.2, 0.1, 0.2, 0.0])
-    from limb_mpc.systems.arm_parameters import ArmParameters
+    from limb_mpc.systems.body.arm_parameters import ArmParameters
 
     spatial = ArmParameters.spatial_arm_7dof()
     target = hand_position(spatial, arm_posture).tolist()

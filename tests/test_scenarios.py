@@ -16,9 +16,9 @@ from limb_mpc.scenarios.loading import load_and_validate, load_scenario, resolve
 from limb_mpc.scenarios.schema import ArmConfig, Scenario
 from limb_mpc.scenarios.writing import resolved_document, scenario_data
 from limb_mpc.scenarios.yaml_io import dump_yaml, parse_yaml_value, read_scenario_file
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.mpc import MpcSettings
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.control.mpc import MpcSettings
+from limb_mpc.systems.plant.disturbances import Disturbance
 
 BUNDLED = ("case1", "case2", "case3", "case4", "case5_velocity_weight",
            "case5_torque_weight", "push17n")

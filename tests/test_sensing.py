@@ -8,9 +8,9 @@ from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from limb_mpc.diagrams.simulation import simulate
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.mpc import MpcSettings, ObserverSettings
-from limb_mpc.systems.sensing import SensedState, SensingSettings
+from limb_mpc.systems.control.mpc import MpcSettings, ObserverSettings
+from limb_mpc.systems.estimation.sensing import SensedState, SensingSettings
+from limb_mpc.systems.plant.disturbances import Disturbance
 
 PUSH = Disturbance(kind="unknown", magnitude=4.0, direction_deg=90.0, link=1, distance=0.29827,
                    start=0.2, end=0.6)

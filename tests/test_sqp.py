@@ -1,11 +1,11 @@
-"""The SQP core (limb_mpc.systems.sqp) on small problems whose answers are known in closed form:
-an equality-constrained QP (its KKT system), a nonlinear equality with an active limit, the
+"""The SQP core (limb_mpc.systems.control.sqp) on small problems whose answers are known in closed
+form: an equality-constrained QP (its KKT system), a nonlinear equality with an active limit, the
 point of a circle nearest a given one, and limits that cannot be met."""
 
 import numpy as np
 import pytest
 
-from limb_mpc.systems import sqp
+from limb_mpc.systems.control import sqp
 
 INF = np.inf
 

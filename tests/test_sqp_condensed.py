@@ -1,4 +1,4 @@
-"""The SQP iteration generated whole (limb_mpc.systems.condensed_step): its condensed QP and
+"""The SQP iteration generated whole (limb_mpc.systems.control.condensed_step): its condensed QP and
 multipliers against the generic iteration's (``sqp._step`` on the residual and curvature
 kernels, condensed densely), and its solves against the generic SQP's on a closed loop's
 states. Where no C compiler is found these skip: the generic iteration is then the only one."""
@@ -6,12 +6,12 @@ states. Where no C compiler is found these skip: the generic iteration is then t
 import numpy as np
 import pytest
 
-from limb_mpc.systems import condensed_step, sqp
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.mpc_problem import MpcProblem
-from limb_mpc.systems.mpc_settings import MpcSettings
-from limb_mpc.systems.mpc_solvers import SqpSolver
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.control import condensed_step, sqp
+from limb_mpc.systems.control.mpc_problem import MpcProblem
+from limb_mpc.systems.control.mpc_settings import MpcSettings
+from limb_mpc.systems.control.mpc_solvers import SqpSolver
+from limb_mpc.systems.plant.disturbances import Disturbance
 
 # The bundled case1 push as the model knows it (kind "known"): a force enters the residual.
 KNOWN_PUSH = dict(profile="constant", magnitude=4.0, direction_deg=90.0, link=1,
@@ -191,7 +191,7 @@ def test_past_the_joint_stops_the_generic_iteration_solves_with_the_stops_moment
     """The kernel holds no joint-stop moment: a measured angle past a stop (the plant's stops
     are soft) hands the guess over at once, and the solve is the generic iteration's, to the
     bit, with the stops' moment in its residual."""
-    from limb_mpc.systems.joint_stops import JointStopsConfig
+    from limb_mpc.systems.body.joint_stops import JointStopsConfig
 
     limb = ArmParameters.upper_limb_50th()
     stops = JointStopsConfig().resolve(limb)

@@ -10,16 +10,17 @@ import pytest
 from limb_mpc.diagrams.runner import prepare_run, simulate_scenario
 from limb_mpc.diagrams.simulation import simulate
 from limb_mpc.scenarios.schema import THESIS_INITIAL_Q
-from limb_mpc.systems import dynamics, sqp
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.mpc import ModelPredictiveController
-from limb_mpc.systems.joint_stops import JointStopsConfig, passive_moment
-from limb_mpc.systems.mpc_policy import solve_with_retries
-from limb_mpc.systems.mpc_problem import MpcProblem
-from limb_mpc.systems.mpc_settings import MpcSettings
-from limb_mpc.systems.mpc_solvers import make_solver
-from limb_mpc.systems.mpc_status import Attempt, SolverStatus
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.joint_stops import JointStopsConfig, passive_moment
+from limb_mpc.systems.control import sqp
+from limb_mpc.systems.control.mpc import ModelPredictiveController
+from limb_mpc.systems.control.mpc_policy import solve_with_retries
+from limb_mpc.systems.control.mpc_problem import MpcProblem
+from limb_mpc.systems.control.mpc_settings import MpcSettings
+from limb_mpc.systems.control.mpc_solvers import make_solver
+from limb_mpc.systems.control.mpc_status import Attempt, SolverStatus
+from limb_mpc.systems.plant.disturbances import Disturbance
 
 AGREEMENT_RAD = 1e-5
 REFERENCE_TOLERANCE = 1e-10
@@ -113,7 +114,7 @@ def test_an_infeasible_window_is_relaxed_as_ipopt_and_snopt_relax_it():
     ours = closed_loop("thesis", 2, "sqp", 0.3, None, q0=q0, v0=v0)
     status = ours.solver_status
     assert status[0, SolverStatus.ATTEMPT] == Attempt.RELAXED
-    # The warm start's verdict and the gravity restart's (systems.mpc_policy).
+    # The warm start's verdict and the gravity restart's (systems.control.mpc_policy).
     assert status[0, SolverStatus.FAILURES] == 2
     assert_same_closed_loop(ours, closed_loop("thesis", 2, "ipopt", 0.3, None, q0=q0, v0=v0))
     assert_same_closed_loop(ours, closed_loop("thesis", 2, "snopt", 0.3, None, q0=q0, v0=v0,

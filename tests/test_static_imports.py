@@ -72,7 +72,7 @@ def test_a_missing_module_is_caught(tmp_path):
         pytest.skip("pyright is not installed (it is in the test extra)")
     package = _installed_layout(tmp_path) / "limb_mpc"
     (package / "broken.py").write_text("from limb_mpc.systems.no_such_module import thing\n"
-                                       "from limb_mpc.systems.dynamics import no_such_name\n")
+                                       "from limb_mpc.systems.body.dynamics import no_such_name\n")
     (tmp_path / "pyrightconfig.json").write_text(json.dumps({
         "include": ["limb_mpc/broken.py"], "typeCheckingMode": "basic",
         "venvPath": str(Path(sys.prefix).parent), "venv": Path(sys.prefix).name,

@@ -1,4 +1,4 @@
-"""Strength surfaces (systems/strength.py): biorbd's Gauss3p torque generator against the
+"""Strength surfaces (systems/body/strength.py): biorbd's Gauss3p torque generator against the
 equations of ``ActuatorGauss3p::torqueMax`` transcribed here on their own, the directions'
 signs, the plant's clip, bad input, and the feature from a scenario file and --set."""
 
@@ -9,10 +9,10 @@ import pytest
 
 from limb_mpc.scenarios.errors import ScenarioError
 from limb_mpc.scenarios.loading import load_and_validate
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.arm_system import RecursiveLagrangianArm
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.strength import Gauss3p, JointStrength, StrengthConfig, gauss3p_torque
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.strength import Gauss3p, JointStrength, StrengthConfig, gauss3p_torque
+from limb_mpc.systems.plant.arm_system import RecursiveLagrangianArm
+from limb_mpc.systems.plant.disturbances import Disturbance
 
 # biorbd's test model pyomecaman_withActuators.bioMod, BrasD RotX (the shoulder), positive.
 SHOULDER = dict(T0=89.0611, Tmax=112.8107, wmax=1000.0, wc=400.0, amin=0.8780, wr=40.0,
@@ -130,9 +130,9 @@ def test_the_controllers_strength_constraint_is_the_surfaces_with_exact_gradient
     differences (the surfaces' derivatives chained through the maps)."""
     from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
 
-    from limb_mpc.systems.mpc_problem import MpcProblem
-    from limb_mpc.systems.mpc_settings import MpcSettings
-    from limb_mpc.systems.mpc_solvers import NlpSolver
+    from limb_mpc.systems.control.mpc_problem import MpcProblem
+    from limb_mpc.systems.control.mpc_settings import MpcSettings
+    from limb_mpc.systems.control.mpc_solvers import NlpSolver
 
     arm = ArmParameters.upper_limb_50th()
     strength = planar_strength(zero=0.3).resolve(arm)
@@ -186,7 +186,7 @@ def test_a_controller_with_strength_surfaces_plans_within_them():
 
 
 # Frey-Law et al. (2012)'s published elbow torques (30 men), the targets of the bundled preset.
-from limb_mpc.systems.strength import FREY_LAW_2012_ELBOW_MEN as FREY_LAW  # noqa: E402
+from limb_mpc.systems.body.strength import FREY_LAW_2012_ELBOW_MEN as FREY_LAW  # noqa: E402
 
 
 def frey_law_elbow(arm=None):

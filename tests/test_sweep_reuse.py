@@ -12,9 +12,9 @@ from limb_mpc.diagrams.reuse import BuiltParts, part_key
 from limb_mpc.diagrams.runner import simulate_scenario
 from limb_mpc.diagrams.sweep import TIMING_COLUMNS, read_results, run_sweep
 from limb_mpc.scenarios.loading import load_and_validate
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.mpc import ModelPredictiveController
-from limb_mpc.systems.mpc_status import SolverStatus
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.control.mpc import ModelPredictiveController
+from limb_mpc.systems.control.mpc_status import SolverStatus
 
 
 def _scenario(name: str, variant: str, **values):

@@ -12,7 +12,7 @@ import yaml
 import limb_mpc
 from limb_mpc.diagrams import tables
 from limb_mpc.diagrams.run_folder import MissingRunFile, load_run, write_run
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.body.arm_parameters import ArmParameters
 from tests.synthetic_runs import arm_data, make_run_folder, synthetic_variant
 
 pd = pytest.importorskip("pandas", reason="the tables need limb-mpc[analysis] (pandas)")

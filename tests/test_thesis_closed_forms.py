@@ -1,4 +1,4 @@
-"""The thesis's own equations (Sheth 2010, ch. 2) as oracles for systems/dynamics.py.
+"""The thesis's own equations (Sheth 2010, ch. 2) as oracles for systems/body/dynamics.py.
 
 * Eq 2.20, the printed closed-form torques of the 3-link planar limb. Its tau_3 is complete; its
   tau_1 and tau_2 are the two-link arm's torques: link 3 (the hand) is missing from them, so they
@@ -17,8 +17,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from limb_mpc.systems import dynamics
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
 from tests.arms import ARMS, random_states, relative_error
 
 G = 9.81

@@ -31,7 +31,7 @@ from typing import Sequence
 
 import numpy as np
 
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.body.arm_parameters import ArmParameters
 
 __all__ = [
     "PointForce",
@@ -88,7 +88,7 @@ def _local_point(point, link: int) -> tuple[float, float, float]:
     """``point`` as 3 floats, or a ``ValueError`` that says what a point is. An object array of
     3 symbols passes, as three one-entry object arrays (numpy then multiplies them entry by
     entry, where a bare CasADi symbol would take over the whole product): the compiled kernels
-    take the point as an input (``systems.kernels``)."""
+    take the point as an input (``systems.codegen.kernels``)."""
     if isinstance(point, np.ndarray) and point.dtype == object and point.shape == (3,):
         return tuple(point[i:i + 1] for i in range(3))
     if type(point) is tuple and len(point) == 3 \

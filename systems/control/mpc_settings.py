@@ -1,7 +1,7 @@
 """The controller's settings (thesis Table 5) and the checks that name a bad field.
 
-:class:`MpcSettings` configures :class:`limb_mpc.systems.mpc_problem.MpcProblem` (the
-optimal-control problem) and :class:`limb_mpc.systems.mpc.ModelPredictiveController` (the
+:class:`MpcSettings` configures :class:`limb_mpc.systems.control.mpc_problem.MpcProblem` (the
+optimal-control problem) and :class:`limb_mpc.systems.control.mpc.ModelPredictiveController` (the
 LeafSystem around it); the optional disturbance observer, PD quick action and sensing model are
 fields of it.
 """
@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from limb_mpc.systems import kernels
+from limb_mpc.systems.codegen import kernels
+from limb_mpc.systems.estimation.sensing import SensingSettings, check_joint_gains
 from limb_mpc.systems.field_doc import doc
-from limb_mpc.systems.sensing import SensingSettings, check_joint_gains
 
 __all__ = ["MpcSettings", "ObserverSettings", "QuickActionSettings"]
 
@@ -28,8 +28,8 @@ MAX_WINDOW_STEPS = 200
 
 @dataclass
 class ObserverSettings:
-    """The disturbance observer (systems.observer) that makes the controller offset-free: its
-    estimate of the external joint torque enters the model as a generalised force held over the
+    """The disturbance observer (systems.estimation.observer) that makes the controller offset-free:
+    its estimate of the external joint torque enters the model as a generalised force held over the
     window. ``gain`` (1/s) is the observer's bandwidth: the estimate follows a step of the
     external torque as 1 - exp(-gain t) (95% after 3/gain s)."""
 

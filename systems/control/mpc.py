@@ -1,12 +1,12 @@
 """The nonlinear model-predictive controller of thesis ch. 3 as a Drake LeafSystem.
 
-The optimal-control problem it solves every ``dt`` is :class:`~limb_mpc.systems.mpc_problem.MpcProblem`
+The optimal-control problem it solves every ``dt`` is :class:`~limb_mpc.systems.control.mpc_problem.MpcProblem`
 (its formulation and transcription are written there and in docs/formulation.md, "The
 optimal-control problem"), built once; each update asks it for that update's description
-(:meth:`~limb_mpc.systems.mpc_problem.MpcProblem.describe`, the torque box narrowed by tiring
-muscles) and hands the description to its solver (:func:`~limb_mpc.systems.mpc_solvers.make_solver`)
-through :func:`~limb_mpc.systems.mpc_policy.solve_with_retries`, what an update does when a solve
-fails. This module is the shell around them: ports, the discrete state that carries an update's
+(:meth:`~limb_mpc.systems.control.mpc_problem.MpcProblem.describe`, the torque box narrowed by
+tiring muscles) and hands the description to its solver (:func:`~limb_mpc.systems.control.mpc_solvers.make_solver`)
+through :func:`~limb_mpc.systems.control.mpc_policy.solve_with_retries`, what an update does when a
+solve fails. This module is the shell around them: ports, the discrete state that carries an update's
 memory (the held torque, the warm start, whether a solve has succeeded, the status row, the plan
 the quick action follows, the torques set during the sensing delay), one periodic update, the PD
 quick action and the compensation of the sensing delay. Neither the problem nor the solver keeps
@@ -19,16 +19,16 @@ from typing import Sequence
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from limb_mpc.systems import dynamics
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.disturbances import Disturbance
-from limb_mpc.systems.joint_stops import JointStops
-from limb_mpc.systems.strength import Strength
-from limb_mpc.systems.mpc_policy import UpdateOutcome, solve_with_retries
-from limb_mpc.systems.mpc_problem import MpcProblem
-from limb_mpc.systems.mpc_solvers import make_solver
-from limb_mpc.systems.mpc_settings import MpcSettings, ObserverSettings, QuickActionSettings
-from limb_mpc.systems.mpc_status import SolverStatus
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.joint_stops import JointStops
+from limb_mpc.systems.body.strength import Strength
+from limb_mpc.systems.control.mpc_policy import UpdateOutcome, solve_with_retries
+from limb_mpc.systems.control.mpc_problem import MpcProblem
+from limb_mpc.systems.control.mpc_settings import MpcSettings, ObserverSettings, QuickActionSettings
+from limb_mpc.systems.control.mpc_solvers import make_solver
+from limb_mpc.systems.control.mpc_status import SolverStatus
+from limb_mpc.systems.plant.disturbances import Disturbance
 
 # The settings and the status columns are defined beside the problem (mpc_settings, mpc_status)
 # and named here too, as the controller's configuration and output.
@@ -53,13 +53,13 @@ class ModelPredictiveController(LeafSystem):
     * ``measured_disturbance`` (3m, only when ``measured`` disturbances are given): their current
       world-frame force vectors, in order; unconnected means zero.
     * ``estimated_disturbance`` (n, only with ``settings.observer``): the observer's estimate of
-      the external joint torque (systems.observer); unconnected means zero.
+      the external joint torque (systems.estimation.observer); unconnected means zero.
     * ``actuation`` (n): the held torque, plus the PD quick action between updates with
       ``settings.quick_action``. ``solver_status`` (SolverStatus.SIZE): the last update's
       statistics.
 
     ``problem`` is the :class:`MpcProblem` it describes every update by and ``solver`` (built
-    here, :func:`~limb_mpc.systems.mpc_solvers.make_solver`) what solves the descriptions;
+    here, :func:`~limb_mpc.systems.control.mpc_solvers.make_solver`) what solves the descriptions;
     neither holds anything of an update, so one controller serves any number of Contexts.
     Passing ``problem`` in shares one already built for the same arguments (a sweep's worker
     builds one for all its points of the same settings, limb_mpc.diagrams.reuse), and
@@ -69,15 +69,15 @@ class ModelPredictiveController(LeafSystem):
     ``model`` is the controller's own arm (the plant's by default, so model mismatch can be
     studied). ``solver`` may be any object with ``Solve(prog, initial_guess, options)`` to inject
     faults in tests (run on the program of an
-    :class:`~limb_mpc.systems.mpc_solvers.NlpSolver`). ``residual_evaluator`` is handed to the
-    problem (see :class:`MpcProblem`).
+    :class:`~limb_mpc.systems.control.mpc_solvers.NlpSolver`). ``residual_evaluator`` is handed to
+    the problem (see :class:`MpcProblem`).
     ``joint_stops`` are the body's joint stops as the model knows them (None: none;
-    :class:`~limb_mpc.systems.mpc_problem.MpcProblem` puts them in the residual).
+    :class:`~limb_mpc.systems.control.mpc_problem.MpcProblem` puts them in the residual).
     ``fatigue_aware`` adds the input ``capacity`` (2n, the muscles' residual capacity,
-    systems.fatigue_system.MuscleFatigue): each update then bounds the torques by today's
+    systems.plant.fatigue_system.MuscleFatigue): each update then bounds the torques by today's
     strength, ``tau_lower capacity- <= tau <= tau_upper capacity+``, instead of the fresh one,
-    and scales the ``strength`` surfaces (systems.strength; None: none) the problem bounds every
-    predicted torque by.
+    and scales the ``strength`` surfaces (systems.body.strength; None: none) the problem bounds
+    every predicted torque by.
     """
 
     def __init__(self, model: ArmParameters, settings: MpcSettings | None = None,

@@ -17,9 +17,9 @@ measured state and the accelerations, ``q_y = q_0 + y dt v_0 + S_y a`` and ``v_y
 and are substituted: the decision variables are the accelerations ``a_0 .. a_{k-1}`` and the
 torques, the joint limits one linear constraint, the angle and speed costs one quadratic, and the
 dynamics ``M a + h - J^T F - tau = 0`` (no inverse of M) one nonlinear constraint over all steps.
-Its residual is the plant's own recursion (``limb_mpc.systems.dynamics``) run by a generated,
-compiled evaluator (``limb_mpc.systems.kernels``) with an exact Jacobian, so the controller's model
-and its gradients come from the same equations as the plant, for any DH arm, and the solver
+Its residual is the plant's own recursion (``limb_mpc.systems.body.dynamics``) run by a generated,
+compiled evaluator (``limb_mpc.systems.codegen.kernels``) with an exact Jacobian, so the
+controller's model and its gradients come from the same equations as the plant, for any DH arm, and the solver
 crosses into Python once per evaluation whatever the window. This is the same optimisation as the
 thesis's single-shooting form (which eliminates ``a`` too, through ``a = M^-1 (tau - h + J^T F)``),
 but the dynamics stay constraints, which keeps long windows well conditioned.
@@ -27,12 +27,12 @@ but the dynamics stay constraints, which keeps long windows well conditioned.
 Code. :class:`MpcProblem` is built once for an arm, the settings and the modelled disturbances:
 the Taylor maps, the cost's Hessian, the limit rows, the residual kernel and, for the SQP, its
 curvature kernel and, where it applies, the kernel of one whole SQP iteration
-(``limb_mpc.systems.condensed_step``). It holds nothing of an update. :meth:`MpcProblem.describe`
-gives one update as a :class:`ProblemDescription`, frozen: the measured and desired states, the
+(``limb_mpc.systems.control.condensed_step``). It holds nothing of an update.
+:meth:`MpcProblem.describe` gives one update as a :class:`ProblemDescription`, frozen: the measured and desired states, the
 modelled forces, the observer's estimate, the torque box and the strength capacity of that
 update, the cost's linear terms and the limits' bounds that follow from them, and the residual,
-its curvature and the guesses there. The solvers (``limb_mpc.systems.mpc_solvers``: SNOPT and
-IPOPT through a Drake program of their own, the SQP on the arrays) take a description and solve
+its curvature and the guesses there. The solvers (``limb_mpc.systems.control.mpc_solvers``: SNOPT
+and IPOPT through a Drake program of their own, the SQP on the arrays) take a description and solve
 it. The description is the seam: the solvers import this module and this module imports no
 solver, so the formulation is written once, here, and a problem shared by any number of
 controllers, Contexts and runs is never changed by one of them.
@@ -44,7 +44,7 @@ either its mean over the step (``known_force_sampling="mean"``, the default) or 
 step's start (``"point"``). A 10 Hz sinusoid sampled every 0.05 s is zero at every step start when
 its phase is zero (thesis Case 2), so ``"point"`` previews nothing there while ``"mean"`` previews
 the average push over each step (which is also zero over a whole period: see
-systems.disturbances).
+systems.plant.disturbances).
 """
 
 from dataclasses import dataclass, field
@@ -53,18 +53,20 @@ from typing import Sequence
 
 import numpy as np
 
-from limb_mpc.systems import condensed_step, dynamics, kernels
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.disturbances import Disturbance, force_vector, mean_force_vector
-from limb_mpc.systems.joint_stops import (JointStops, passive_moment, passive_moment_curvature,
-                                          passive_moment_derivatives)
-from limb_mpc.systems.mpc_settings import MpcSettings
-from limb_mpc.systems.strength import Strength
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.joint_stops import (JointStops, passive_moment, passive_moment_curvature,
+                                               passive_moment_derivatives)
+from limb_mpc.systems.body.strength import Strength
+from limb_mpc.systems.codegen import kernels
+from limb_mpc.systems.control import condensed_step
+from limb_mpc.systems.control.mpc_settings import MpcSettings
+from limb_mpc.systems.plant.disturbances import Disturbance, force_vector, mean_force_vector
 
 __all__ = ["MpcProblem", "ProblemDescription", "ProgramLayout"]
 
 # The largest window (k n accelerations) whose SQP iteration is generated as one kernel
-# (systems.condensed_step). Its code grows with the window and the arm (each step's residual
+# (systems.control.condensed_step). Its code grows with the window and the arm (each step's residual
 # derivatives): past this bound its build takes minutes and a call costs no less than the
 # generic iteration's own kernel calls (the build and call times: docs/formulation.md, "The SQP
 # path").
@@ -272,9 +274,9 @@ class MpcProblem:
     ``residual_evaluator`` is the model's residual kernel for the measured then known
     disturbances (``build_diagram`` compiles it with ``kernels.compile_for``); without one, it
     is had from ``kernels.residual_evaluator``. ``joint_stops`` are the body's joint stops as the
-    model knows them (systems.joint_stops; None: none): their passive moment enters the residual
-    at every predicted step with its exact derivatives, and the rollout guesses. With
-    ``strength`` (systems.strength) every predicted torque is bounded by the surfaces at its
+    model knows them (systems.body.joint_stops; None: none): their passive moment enters the
+    residual at every predicted step with its exact derivatives, and the rollout guesses. With
+    ``strength`` (systems.body.strength) every predicted torque is bounded by the surfaces at its
     predicted state too, ``c- L(q_y, v_y) <= tau_y <= c+ U(q_y, v_y)`` (:meth:`strength_rows_at`,
     exact gradients through the Taylor maps), with the capacities ``c`` of the update.
 
@@ -403,8 +405,8 @@ class MpcProblem:
             self._strength_template = _frozen(template)
 
     def _condensed_kernel(self) -> condensed_step.CondensedStepEvaluator | None:
-        """The SQP iteration as one kernel (systems.condensed_step) where it applies: the SQP
-        with one torque over the window, no strength surfaces, a compiled residual and at most
+        """The SQP iteration as one kernel (systems.control.condensed_step) where it applies: the
+        SQP with one torque over the window, no strength surfaces, a compiled residual and at most
         :data:`CONDENSED_KERNEL_MAX_ACCELERATIONS` accelerations; else None."""
         settings, residual = self.settings, self.residual_evaluator
         if (settings.solver != "sqp" or settings.torque_mode != "constant"
@@ -536,7 +538,7 @@ class MpcProblem:
         maps S_y = kron(s_y, I), R_y = kron(r_y, I), and a_y = kron(e_y, I); the torques enter
         linearly and add no curvature), and is linear in a_y, so its Hessian W_y in z_y has no
         a-a block. W_y comes from the compiled curvature kernel
-        (:class:`~limb_mpc.systems.kernels.ResidualCurvatureEvaluator`, exact, one row per
+        (:class:`~limb_mpc.systems.codegen.kernels.ResidualCurvatureEvaluator`, exact, one row per
         step) where the residual kernel is compiled, else from forward differences of the
         residual kernel's exact Jacobian (:meth:`_curvature_by_differences`). The chain through
         the maps is C^T blockdiag(W_y) C with C the maps stacked, (3 n k, k n), two products."""

@@ -8,13 +8,13 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from limb_mpc.systems import dynamics
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.dynamics import PointForce
-from limb_mpc.systems.fatigue_system import fresh_strength
-from limb_mpc.systems.joint_stops import JointStops, passive_moment
-from limb_mpc.systems.kernels import DiagramKernels, ForwardDynamicsEvaluator
-from limb_mpc.systems.strength import Strength
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.dynamics import PointForce
+from limb_mpc.systems.body.joint_stops import JointStops, passive_moment
+from limb_mpc.systems.body.strength import Strength
+from limb_mpc.systems.codegen.kernels import DiagramKernels, ForwardDynamicsEvaluator
+from limb_mpc.systems.plant.fatigue_system import fresh_strength
 
 __all__ = ["RecursiveLagrangianArm"]
 
@@ -39,27 +39,27 @@ class RecursiveLagrangianArm(LeafSystem):
     * ``state`` (2n): ``[q, v]``. ``end_effector_position`` (3): world position of the origin of
       the last DH frame.
 
-    ``kernels`` are the compiled evaluators of ``params`` (:func:`limb_mpc.systems.kernels.
+    ``kernels`` are the compiled evaluators of ``params`` (:func:`limb_mpc.systems.codegen.kernels.
     compile_for`, which ``build_diagram`` calls): its forward dynamics and the Jacobians of the
     links pushes act on. Without them the same recursion runs in numpy; the system never
     compiles anything itself.
 
-    ``joint_stops`` (:class:`~limb_mpc.systems.joint_stops.JointStops`, or None for none) adds
+    ``joint_stops`` (:class:`~limb_mpc.systems.body.joint_stops.JointStops`, or None for none) adds
     the passive moments of the joint stops past each limit to the generalised force
-    (systems.joint_stops); inside the range they are exactly zero and cost one comparison.
+    (systems.body.joint_stops); inside the range they are exactly zero and cost one comparison.
     Without stops a trajectory past a joint limit is integrated as it is and reported by the
     run's metrics, never clipped here.
 
     ``strength_limited`` makes the muscles the actuators: the applied torque is the demanded
     ``actuation`` clipped to what they can give at the current state, the fresh maximum
-    (systems.fatigue_system.fresh_strength: the surfaces of ``strength``, else the torque box)
+    (systems.plant.fatigue_system.fresh_strength: the surfaces of ``strength``, else the torque box)
     times the residual capacity of each direction read from the extra input ``capacity`` (2n,
     positive-direction pools then negative ones), which must then be connected (a constant 1
     for fresh muscles).
 
     ``pushes`` (a function of time, or None) gives more forces of the kind ``applied_force``
     takes, acting after the port's: a diagram whose pushes are functions of time alone
-    (:meth:`~limb_mpc.systems.disturbances.DisturbanceSource.applied_forces`, which
+    (:meth:`~limb_mpc.systems.plant.disturbances.DisturbanceSource.applied_forces`, which
     ``build_diagram`` passes) hands them over here, because the integrator evaluates the
     derivatives at every stage and an abstract port's evaluation is a large share of each call
     (docs/performance.md, "Measured for a design choice").

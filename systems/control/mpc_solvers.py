@@ -1,7 +1,7 @@
 """The solvers of the controller's problem: each takes one update's description and solves it.
 
-:class:`~limb_mpc.systems.mpc_problem.MpcProblem` is the formulation, built once;
-:class:`~limb_mpc.systems.mpc_problem.ProblemDescription` one update of it, frozen. A solver
+:class:`~limb_mpc.systems.control.mpc_problem.MpcProblem` is the formulation, built once;
+:class:`~limb_mpc.systems.control.mpc_problem.ProblemDescription` one update of it, frozen. A solver
 here is built once for a problem and solved once per attempt of an update
 (``solve(description, guess, relax_limits, multipliers)``, a :class:`SolveOutcome`):
 
@@ -12,7 +12,7 @@ here is built once for a problem and solved once per attempt of an update
   cost's quadratic and the torque penalty. Each solve writes the description's limit bounds,
   cost coefficients and torque box into it, and its constraints evaluate the description's
   residual, so the program holds nothing that outlives a solve.
-* :class:`SqpSolver`, the SQP of ``limb_mpc.systems.sqp`` on the description's arrays (the
+* :class:`SqpSolver`, the SQP of ``limb_mpc.systems.control.sqp`` on the description's arrays (the
   cost's Hessian plus the residual's curvature, a QP in the torques alone; docs/formulation.md,
   "The SQP path"): where the problem has the kernel of one whole iteration
   (``MpcProblem.condensed_kernel``) it runs ``sqp.solve_condensed`` on it, filling the kernel's
@@ -39,8 +39,8 @@ from pydrake.solvers import (
     SolverOptions,
 )
 
-from limb_mpc.systems import sqp
-from limb_mpc.systems.mpc_problem import MpcProblem, ProblemDescription
+from limb_mpc.systems.control import sqp
+from limb_mpc.systems.control.mpc_problem import MpcProblem, ProblemDescription
 
 __all__ = ["NlpSolver", "SolveOutcome", "SqpSolver", "make_solver"]
 
@@ -96,7 +96,7 @@ class NlpSolver:
     Drake program built once for ``problem`` (module docstring). ``backend`` may be any object
     with ``Solve(prog, initial_guess, options)``. ``infeasible_whatever_the_guess``: whether the
     backend's verdict of infeasible limits holds from any guess (SNOPT's and IPOPT's
-    infeasibility phases; the retry policy, systems.mpc_policy, relaxes on it at once).
+    infeasibility phases; the retry policy, systems.control.mpc_policy, relaxes on it at once).
 
     ``prog`` has the decision variables of the problem's layout; its one linear constraint is
     the joint-angle limits, ``dynamics_constraint`` the binding of the dynamics residual,
@@ -177,8 +177,8 @@ class NlpSolver:
     def _add_dynamics_constraint(self, prog, accelerations, tau):
         """``M(q_y) a_y + h(q_y, v_y) - sum_p J_p^T F_p,y - tau_y = 0`` for every step y as one
         constraint binding over ``[a, tau]`` (``MpcProblem.residual_at``), evaluated by
-        ``systems.kernels`` (compiled where a C compiler is found) with its exact Jacobian. One
-        binding keeps the solver's crossings into Python to one per evaluation."""
+        ``systems.codegen.kernels`` (compiled where a C compiler is found) with its exact Jacobian.
+        One binding keeps the solver's crossings into Python to one per evaluation."""
         problem = self.problem
         n, k = problem.n, problem.k
         variables = np.concatenate([accelerations, *tau])
@@ -256,14 +256,14 @@ class NlpSolver:
 
 
 class SqpSolver:
-    """The SQP of ``limb_mpc.systems.sqp`` on the description's arrays (module docstring), its
-    QPs solved by ``qp`` (``sqp.QP_SOLVERS``). ``condensed`` False keeps it on the generic
+    """The SQP of ``limb_mpc.systems.control.sqp`` on the description's arrays (module docstring),
+    its QPs solved by ``qp`` (``sqp.QP_SOLVERS``). ``condensed`` False keeps it on the generic
     iteration where the problem has the kernel of a whole one (benchmarks and tests compare
     the two); the kernel calls DAQP directly, so another ``qp`` runs the generic one too.
 
     The SQP's verdict that the limits are infeasible is the linearisation's at its guess
-    (systems.sqp): the retry policy (systems.mpc_policy) hears it out from a second guess
-    before relaxing (``infeasible_whatever_the_guess`` False)."""
+    (systems.control.sqp): the retry policy (systems.control.mpc_policy) hears it out from a second
+    guess before relaxing (``infeasible_whatever_the_guess`` False)."""
 
     infeasible_whatever_the_guess = False
 

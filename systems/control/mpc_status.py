@@ -1,5 +1,6 @@
 """The controller's update record: the columns of its ``solver_status`` output and the attempt
-codes of the ``attempt`` column (:mod:`limb_mpc.systems.mpc_policy` says what each attempt is).
+codes of the ``attempt`` column (:mod:`limb_mpc.systems.control.mpc_policy` says what each attempt
+is).
 
 Plain enums without Drake, so that metrics and plots read a saved ``solver_status`` array by
 name. The saved layout: one row per update, :attr:`SolverStatus.SIZE` columns in the order of

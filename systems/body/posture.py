@@ -30,7 +30,7 @@ with Marler et al.'s three performance measures, each relative to a neutral post
 
 The default weights and their sources are :class:`PostureWeights`'s and docs/posture.md's. The
 gradients are exact: the costs and the hand constraint are evaluated on Drake's ``AutoDiffXd``
-through :mod:`limb_mpc.systems.dynamics`, the recursion the plant uses.
+through :mod:`limb_mpc.systems.body.dynamics`, the recursion the plant uses.
 
 The program is solved from several starts (the neutral posture and seeded random postures within
 the limits, deterministic for a given ``seed``), so that a local minimum on the far side of the
@@ -50,8 +50,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions
 
-from limb_mpc.systems import dynamics
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
 
 __all__ = [
     "PostureWeights",

@@ -7,10 +7,10 @@ is derived from, a CasADi ``Function [x, p] -> outputs`` made only when the libr
 and its known answer (an input and the outputs a reference gives there) computed only when a
 library is read from disk. :func:`load_library` returns the loaded, checked library or raises
 :class:`KernelUnavailable` saying why none can be had. The seam runs one way:
-``systems.kernels`` (the evaluators, the equations, the numpy fallback) builds recipes and calls
-this module, which imports nothing of the dynamics, the arm or the evaluators; its only
-limb-mpc import is ``systems.kernel_child``, the child process that runs the compiler and checks
-a library (``python -I``, the standard library only).
+``systems.codegen.kernels`` (the evaluators, the equations, the numpy fallback) builds recipes and
+calls this module, which imports nothing of the dynamics, the arm or the evaluators; its only
+limb-mpc import is ``systems.codegen.kernel_child``, the child process that runs the compiler and
+checks a library (``python -I``, the standard library only).
 
 The library
 -----------
@@ -70,7 +70,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from limb_mpc.systems import kernel_child
+from limb_mpc.systems.codegen import kernel_child
 
 __all__ = ["KernelRecipe", "KnownAnswer", "Library", "load_library", "KernelUnavailable",
            "KernelWarning", "KernelEnvironmentError", "notice", "kernel_cache_folder",
@@ -97,8 +97,8 @@ class KernelWarning(UserWarning):
 
 
 class KernelEnvironmentError(ValueError):
-    """A bad ``CC``, ``LIMB_MPC_COMPILE_TIMEOUT`` or (``systems.kernels``) ``LIMB_MPC_KERNEL``:
-    the message names it."""
+    """A bad ``CC``, ``LIMB_MPC_COMPILE_TIMEOUT`` or (``systems.codegen.kernels``)
+    ``LIMB_MPC_KERNEL``: the message names it."""
 
 
 class KernelUnavailable(Exception):

@@ -1,6 +1,6 @@
 """Sequential quadratic programming for a quadratic cost under linear limits and one nonlinear
-equality, the shape of the controller's condensed problem (systems.mpc_problem, solved with
-this module by systems.mpc_solvers.SqpSolver; nothing here knows of the controller):
+equality, the shape of the controller's condensed problem (systems.control.mpc_problem, solved with
+this module by systems.control.mpc_solvers.SqpSolver; nothing here knows of the controller):
 
     minimise   f(x) = 1/2 x^T H x + g^T x + c
     subject to r(x) = 0                       (nonlinear, r and its Jacobian J from one call)
@@ -51,8 +51,8 @@ limits, as it does when SNOPT reports its constraints infeasible).
 
 :func:`solve_condensed` is the same iteration for a problem that hands over each iterate's
 condensed QP, residual and merit terms whole from one call (the controller's, generated as one
-kernel by ``limb_mpc.systems.condensed_step``), with DAQP called directly on those arrays: no
-per-iteration assembly in Python. Where it would restore or declare the limits infeasible it
+kernel by ``limb_mpc.systems.control.condensed_step``), with DAQP called directly on those arrays:
+no per-iteration assembly in Python. Where it would restore or declare the limits infeasible it
 hands its iterate over to :func:`solve` (:class:`Handover`).
 
 The QP solvers (``QP_SOLVERS``): DAQP (Arnstrom, Bemporad and Axehill 2022, a dual active-set
@@ -367,7 +367,7 @@ def solve_condensed(evaluate, x0: np.ndarray, multipliers: np.ndarray | None,
     """The iteration of :func:`solve` on a problem whose condensed QP comes whole from one call:
     ``evaluate(x, multipliers)`` returns the QP of the step at ``x`` with the Hessian of the
     Lagrangian at those multipliers (zero: the cost's alone), its residual, the step's affine
-    map and the multipliers' (``limb_mpc.systems.condensed_step.CondensedPoint``), or None
+    map and the multipliers' (``limb_mpc.systems.control.condensed_step.CondensedPoint``), or None
     where it cannot (then this hands over). The QP is solved by DAQP, called directly on the
     point's arrays. ``multipliers`` may warm-start the first iteration's curvature (None: the
     first iteration is Gauss-Newton, as in :func:`solve`).

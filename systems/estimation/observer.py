@@ -9,7 +9,8 @@ dp/dt = tau + tau_ext + C(q, v)^T v - gravity(q) (Mdot = C + C^T), so the residu
 obeys dr/dt = K (tau_ext - r): a first-order filter of the external joint torque with gain K
 (1/s), using only the measured state and the applied torque, no acceleration. ``tau_ext`` is
 everything the observer's model does not explain: unknown pushes (J^T F) and model mismatch
-alike. The model terms come from ``systems.kernels.momentum_terms``, the plant's own recursion.
+alike. The model terms come from ``systems.codegen.kernels.momentum_terms``, the plant's own
+recursion.
 """
 
 from __future__ import annotations
@@ -17,9 +18,9 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.joint_stops import JointStops, passive_moment
-from limb_mpc.systems.kernels import MomentumEvaluator
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.joint_stops import JointStops, passive_moment
+from limb_mpc.systems.codegen.kernels import MomentumEvaluator
 
 __all__ = ["DisturbanceObserver"]
 
@@ -41,7 +42,7 @@ class DisturbanceObserver(LeafSystem):
 
     ``model`` is the arm the observer believes in (the controller's); ``gain`` is K, 1/s, one
     value or one per joint; ``initial_state`` the state at t = 0, so that r(0) = 0. ``momentum``
-    is the model's compiled :class:`~limb_mpc.systems.kernels.MomentumEvaluator`
+    is the model's compiled :class:`~limb_mpc.systems.codegen.kernels.MomentumEvaluator`
     (``build_diagram`` compiles it); without, the same terms run in numpy.
     ``joint_stops`` are the stops the model holds (the controller's): their passive moment is
     part of the model's rate, so it is not estimated as an external torque the controller

@@ -1,4 +1,4 @@
-"""The two jobs ``systems.kernel_build`` hands to a child process, run as a script (standard
+"""The two jobs ``systems.codegen.kernel_build`` hands to a child process, run as a script (standard
 library only, so it starts at once); ``kernel_build`` imports it only for its path and
 :func:`kill_group`. It is the build side of the kernels' seam and imports no limb_mpc module.
 

@@ -56,8 +56,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.dynamics import PointForce, point_at_distance
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.dynamics import PointForce, point_at_distance
 
 __all__ = [
     "PROFILES",
@@ -336,7 +336,7 @@ class DisturbanceSource(LeafSystem):
     declared to depend on time only, so Drake caches it per time. ``known`` disturbances reach the
     controller as the disturbances themselves, not through a port, because their preview needs
     future times that no port at the current time can carry: the controller previews them
-    (``MpcProblem.modelled_forces`` in :mod:`limb_mpc.systems.mpc_problem`).
+    (``MpcProblem.modelled_forces`` in :mod:`limb_mpc.systems.control.mpc_problem`).
     """
 
     def __init__(self, disturbances: Sequence[Disturbance], params: ArmParameters):

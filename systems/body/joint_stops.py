@@ -33,8 +33,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from limb_mpc.systems import dynamics
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
 
 __all__ = ["JointStops", "JointStopsConfig", "passive_moment", "passive_moment_derivatives",
            "stop_potential_energy", "DEFAULT_BAND", "DEFAULT_REACH"]

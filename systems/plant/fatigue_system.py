@@ -1,12 +1,13 @@
-"""The three-compartment fatigue model (systems.fatigue) as continuous states of a Drake system."""
+"""The three-compartment fatigue model (systems.body.fatigue) as continuous states of a Drake
+system."""
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from limb_mpc.systems import dynamics
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.fatigue import FatigueParameters, compartment_derivatives
-from limb_mpc.systems.strength import Strength
+from limb_mpc.systems.body import dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.body.fatigue import FatigueParameters, compartment_derivatives
+from limb_mpc.systems.body.strength import Strength
 
 __all__ = ["MuscleFatigue", "fresh_strength", "target_loads", "hold_beyond_strength"]
 
@@ -14,7 +15,7 @@ __all__ = ["MuscleFatigue", "fresh_strength", "target_loads", "hold_beyond_stren
 def fresh_strength(arm: ArmParameters, q, v, strength: Strength | None = None
                    ) -> tuple[np.ndarray, np.ndarray]:
     """The fresh (unfatigued) maximum torques (lower (n,) <= 0, upper (n,) >= 0), N m, at the
-    state (q, v): the strength surfaces (systems.strength) when given, else the arm's torque
+    state (q, v): the strength surfaces (systems.body.strength) when given, else the arm's torque
     limits, the thesis's constant box."""
     if strength is not None:
         return strength.limits(q, v)
@@ -44,7 +45,7 @@ def hold_beyond_strength(arm: ArmParameters, q, point_forces=(), strength=None
 
 class MuscleFatigue(LeafSystem):
     """Each joint's two motor-unit pools (positive and negative torque), driven by the demanded
-    torque as a fraction of the fresh maximum (Xia & Frey-Law 2008, systems.fatigue).
+    torque as a fraction of the fresh maximum (Xia & Frey-Law 2008, systems.body.fatigue).
 
     .. code-block:: text
 
@@ -61,7 +62,7 @@ class MuscleFatigue(LeafSystem):
       only, so the loop through the plant has no algebraic part.
     * ``compartments`` (4n): ``[MA+, MA-, MF+, MF-]``, the continuous state.
 
-    Every pool starts rested (``MA = MF = 0``). ``strength`` (systems.strength, None: the arm's
+    Every pool starts rested (``MA = MF = 0``). ``strength`` (systems.body.strength, None: the arm's
     torque box) is the fresh strength the target loads are fractions of.
     """
 

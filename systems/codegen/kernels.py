@@ -1,4 +1,4 @@
-"""Fast evaluators of the arm's dynamics, generated from ``systems.dynamics``.
+"""Fast evaluators of the arm's dynamics, generated from ``systems.body.dynamics``.
 
 The controller's equality constraint at each predicted step is the residual
 
@@ -7,9 +7,9 @@ The controller's equality constraint at each predicted step is the residual
 of the modelled point forces ``F_p`` (one 3-vector per modelled disturbance, each at a fixed point
 of its link), with its Jacobian with respect to ``[q, v, a, F_1, ..., F_m]``. The torque enters
 as ``- tau`` and is added by the caller. :func:`dynamics_residual` writes this once, from the
-plant's own recursion (:func:`limb_mpc.systems.dynamics.inverse_dynamics` and
-:func:`~limb_mpc.systems.dynamics.generalized_force`); the evaluators below only run it on other
-scalar types, so no equation is written twice. The plant's forward dynamics, the Jacobian of a
+plant's own recursion (:func:`limb_mpc.systems.body.dynamics.inverse_dynamics` and
+:func:`~limb_mpc.systems.body.dynamics.generalized_force`); the evaluators below only run it on
+other scalar types, so no equation is written twice. The plant's forward dynamics, the Jacobian of a
 point where a push acts and the disturbance observer's momentum terms are generated the same way.
 All are one family, :class:`Kernel`: :class:`ResidualEvaluator` and
 :class:`ResidualCurvatureEvaluator` (which share their modelled forces' set-up),
@@ -31,10 +31,10 @@ systems receive the evaluators it returns.
 
 The seam
 --------
-This module holds the equations and the evaluators; ``systems.kernel_build`` holds the compiler,
-the on-disk cache and the known-answer test, and takes plain inputs: each kernel hands it a
-:class:`~limb_mpc.systems.kernel_build.KernelRecipe` (its sizes, its cache key parts, the source
-files its code is derived from, its CasADi function and its known answer from the numpy path)
+This module holds the equations and the evaluators; ``systems.codegen.kernel_build`` holds the
+compiler, the on-disk cache and the known-answer test, and takes plain inputs: each kernel hands it a
+:class:`~limb_mpc.systems.codegen.kernel_build.KernelRecipe` (its sizes, its cache key parts, the
+source files its code is derived from, its CasADi function and its known answer from the numpy path)
 and gets back a loaded library. ``kernel_build`` imports nothing from here, nor from the
 dynamics or the arm. The cache, ``CC`` and ``LIMB_MPC_COMPILE_TIMEOUT`` are described there.
 
@@ -56,9 +56,10 @@ from typing import Sequence
 
 import numpy as np
 
-from limb_mpc.systems import arm_parameters, dynamics, kernel_build
-from limb_mpc.systems.arm_parameters import ArmParameters
-from limb_mpc.systems.kernel_build import KernelEnvironmentError, KernelWarning
+from limb_mpc.systems.body import arm_parameters, dynamics
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.codegen import kernel_build
+from limb_mpc.systems.codegen.kernel_build import KernelEnvironmentError, KernelWarning
 
 __all__ = ["dynamics_residual", "momentum_terms", "Kernel", "ResidualEvaluator",
            "ResidualCurvatureEvaluator", "ForwardDynamicsEvaluator", "PointJacobianEvaluator",
@@ -68,8 +69,8 @@ __all__ = ["dynamics_residual", "momentum_terms", "Kernel", "ResidualEvaluator",
 
 BACKENDS = ("compiled", "numpy")
 # The modules the generated code is derived from: the recursion, the arm it reads and this one
-# (the generators); systems.kernel_build adds its own. tests/test_kernel_cache.py checks they
-# import no other limb_mpc module, so an edit anywhere the generated C depends on gives a new key.
+# (the generators); systems.codegen.kernel_build adds its own. tests/test_kernel_cache.py checks
+# they import no other limb_mpc module, so an edit anywhere the generated C depends on gives a new key.
 GENERATOR_SOURCES = (Path(dynamics.__file__), Path(arm_parameters.__file__), Path(__file__))
 # The arm's parameters the recursion reads: each one's bytes are part of every key.
 _ARM_FIELDS = ("a", "d", "alpha", "theta_offset", "mass", "com", "inertia", "gravity")
@@ -78,7 +79,7 @@ _ARM_FIELDS = ("a", "d", "alpha", "theta_offset", "mass", "com", "inertia", "gra
 # ------------------------------------------------------------------------- the equations
 def dynamics_residual(params: ArmParameters, q, v, a, forces=(), links: Sequence[int] = (),
                       points=()) -> np.ndarray:
-    """``M(q) a + bias(q, v) + gravity(q) - sum_p J_p(q)^T F_p`` from ``systems.dynamics``.
+    """``M(q) a + bias(q, v) + gravity(q) - sum_p J_p(q)^T F_p`` from ``systems.body.dynamics``.
 
     ``forces[p]`` (3,) acts at the point ``points[p]`` (3,) of DH frame ``links[p]``. Any scalar
     type the recursion takes: floats, complex numbers (for complex-step derivatives), Drake
@@ -122,9 +123,9 @@ class Kernel:
 
     ``x`` changes per call (the state), ``p`` is a parameter vector shared by the rows (the
     points where forces act). A subclass says what the function is (:meth:`_function` on CasADi
-    symbols, :meth:`_numpy` on floats, the same equations from ``systems.dynamics``), its
+    symbols, :meth:`_numpy` on floats, the same equations from ``systems.body.dynamics``), its
     sizes, and the call a caller makes; this class hands its :meth:`recipe` to
-    ``systems.kernel_build``, which builds, caches and checks the library, and runs it.
+    ``systems.codegen.kernel_build``, which builds, caches and checks the library, and runs it.
     ``backend`` is ``"compiled"``, ``"numpy"`` or None (compiled where a compiler works); the
     environment's ``LIMB_MPC_KERNEL`` overrides it.
     """
@@ -197,8 +198,8 @@ class Kernel:
         return x, p
 
     def recipe(self) -> kernel_build.KernelRecipe:
-        """This kernel as ``systems.kernel_build`` takes it: the sizes, the key parts (the kind,
-        :meth:`_key_parts` and the arm's every parameter the recursion reads), the sources of
+        """This kernel as ``systems.codegen.kernel_build`` takes it: the sizes, the key parts (the
+        kind, :meth:`_key_parts` and the arm's every parameter the recursion reads), the sources of
         :data:`GENERATOR_SOURCES`, the CasADi function and the numpy path's known answer."""
         identity = repr((self.kind, self.n, self._key_parts(), self.input_size,
                          self.parameter_size, self.output_sizes)).encode()

@@ -84,7 +84,7 @@ class ArmParameters:
     gravity: np.ndarray = field(default_factory=lambda: np.array([0.0, -9.81, 0.0]))
     name: str = "arm"
     # What other modules derive from these parameters and keep with them, by module: e.g.
-    # systems.dynamics's batched constants under "dynamics". Never part of the arm's identity.
+    # systems.body.dynamics's batched constants under "dynamics". Never part of the arm's identity.
     derived: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):

@@ -1,12 +1,12 @@
 """One SQP iteration's data of the controller's condensed problem in one compiled call.
 
-The SQP of ``limb_mpc.systems.sqp`` on :class:`~limb_mpc.systems.mpc_problem.MpcProblem` in its
-constant-torque mode (decision vector ``x = [a_0 .. a_{k-1}, tau]``) needs, at each iterate
+The SQP of ``limb_mpc.systems.control.sqp`` on
+:class:`~limb_mpc.systems.control.mpc_problem.MpcProblem` in its constant-torque mode (decision vector ``x = [a_0 .. a_{k-1}, tau]``) needs, at each iterate
 ``x`` with the equality's multipliers ``lambda`` (k n), the dynamics residual, the QP of the
 step condensed onto the torque, and, after the QP, the step and the new multipliers.
 :class:`CondensedStepEvaluator` generates all of it as one CasADi function of the iterate and
-the loaded update, compiled like the other kernels (``limb_mpc.systems.kernels``), so that an
-iteration crosses into C once for the linearisation and once for the QP.
+the loaded update, compiled like the other kernels (``limb_mpc.systems.codegen.kernels``), so that
+an iteration crosses into C once for the linearisation and once for the QP.
 
 The equations (docs/formulation.md, "The SQP path"). With the predicted states
 ``q_y = q_0 + y dt v_0 + (S a)_y``, ``v_y = v_0 + (R a)_y`` (eq 3.8) and the residual
@@ -54,8 +54,8 @@ from typing import Sequence
 
 import numpy as np
 
-from limb_mpc.systems import kernels
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.body.arm_parameters import ArmParameters
+from limb_mpc.systems.codegen import kernels
 
 __all__ = ["CondensedStepEvaluator", "CondensedPoint"]
 

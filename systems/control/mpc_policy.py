@@ -12,11 +12,11 @@ one whose verdict rests on the linearisation at its guess (the SQP's,
 infeasible warm start goes on to the gravity restart (on reach_sequence at 2.6 s the SQP's warm
 start finds the limits infeasible where its restart and SNOPT keep them).
 When nothing solves, the update holds the torque it is given (the last good one). Every update
-is recorded as one row of :class:`~limb_mpc.systems.mpc_status.SolverStatus` columns.
+is recorded as one row of :class:`~limb_mpc.systems.control.mpc_status.SolverStatus` columns.
 
 The policy needs of the solver only ``solve(update, guess, relax_limits, multipliers)``
-(:mod:`limb_mpc.systems.mpc_solvers` has them) and of the update only ``rollout_guess(torque)``
-and ``gravity_torque()`` (:class:`limb_mpc.systems.mpc_problem.ProblemDescription` has them), so
+(:mod:`limb_mpc.systems.control.mpc_solvers` has them) and of the update only
+``rollout_guess(torque)`` and ``gravity_torque()`` (:class:`limb_mpc.systems.control.mpc_problem.ProblemDescription` has them), so
 it can be tested with fakes.
 """
 
@@ -26,10 +26,10 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from limb_mpc.systems.mpc_status import Attempt, SolverStatus
+from limb_mpc.systems.control.mpc_status import Attempt, SolverStatus
 
 if TYPE_CHECKING:
-    from limb_mpc.systems.mpc_solvers import SolveOutcome
+    from limb_mpc.systems.control.mpc_solvers import SolveOutcome
 
 __all__ = ["UpdateOutcome", "solve_with_retries"]
 

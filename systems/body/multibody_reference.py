@@ -21,7 +21,7 @@ from pydrake.multibody.tree import (
     SpatialInertia,
 )
 
-from limb_mpc.systems.arm_parameters import ArmParameters
+from limb_mpc.systems.body.arm_parameters import ArmParameters
 
 
 def build_multibody_plant(params: ArmParameters) -> MultibodyPlant:
