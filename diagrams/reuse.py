@@ -22,7 +22,7 @@ a description of its own; the warm start and the held torque live in the Context
 A System belongs to one Diagram, so the LeafSystems are built for each diagram, and Drake 1.51
 never frees one written in Python (docs/performance.md has what a diagram leaves). Where the
 code allows, the whole diagram is run again instead (:meth:`BuiltParts.diagram`): every value a
-run starts from lives in its Context (tests/test_contexts.py), so a point whose closed loop
+run starts from lives in its Context (tests/diagrams/test_contexts.py), so a point whose closed loop
 (:class:`~limb_mpc.scenarios.closed_loop.ClosedLoop`) differs from an earlier one's only in
 its initial state, duration, integrator or speed bound (:func:`diagram_key`) runs on that
 point's diagram with a fresh Context holding its own initial state; nothing is built and

@@ -14,8 +14,8 @@ doc quotes it only between markers,
 
 (or inline, ``<!-- measured: progress.walls -->...<!-- /measured -->`` in a sentence), whose
 contents this script writes from the JSON; each region's name is one of MEASURES below.
-tests/test_measurements_docs.py fails when a region differs from what its JSON gives, names a
-measure that does not exist or a JSON that is not recorded. A benchmark too slow to rerun for a
+tests/product/test_measurements_docs.py fails when a region differs from what its JSON gives, names
+a measure that does not exist or a JSON that is not recorded. A benchmark too slow to rerun for a
 doc change (the sweep at scale, the soak, the agreement over every bundled scenario) keeps its
 figures in docs/performance.md's "last measured" table, with the command that measures them.
 

@@ -12,7 +12,7 @@
 
 Each room's ``__init__`` says which other rooms it may import, in that order (body <- codegen
 <- plant, estimation <- control); nothing here imports :mod:`limb_mpc.scenarios` or
-:mod:`limb_mpc.diagrams` (tests/test_layering.py checks both).
+:mod:`limb_mpc.diagrams` (tests/product/test_layering.py checks both).
 
 Beside the rooms, below all of them: ``field_doc`` (how a configuration field documents its unit,
 allowed values and meaning). It imports no limb_mpc module, and every room may import it."""

@@ -26,7 +26,7 @@ if os.environ.get("CI"):
 
 def pytest_configure(config):
     # Most closed-loop tests aim at the thesis's qd = 0, whose joint 2 is beyond its limit; the
-    # warning simulate() gives for it is tested once, in tests/test_closed_loop.py.
+    # warning simulate() gives for it is tested once, in tests/diagrams/test_closed_loop.py.
     config.addinivalue_line(
         "filterwarnings", "ignore::limb_mpc.diagrams.simulation.UnreachableTargetWarning")
 

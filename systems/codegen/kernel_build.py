@@ -86,7 +86,7 @@ CACHE_LIMIT_BYTES = 200 * 2 ** 20
 _STALE_BUILD_S = 3600.0  # a build folder this old was left by a process killed mid-build
 # This module (the batch driver, the loader, the known-answer test) and the child that builds
 # and checks every library: a cached library is as good as the code that made and checked it.
-# tests/test_kernel_cache.py checks they import no other limb_mpc module.
+# tests/systems/test_kernel_cache.py checks they import no other limb_mpc module.
 BUILD_SOURCES = (Path(__file__), Path(kernel_child.__file__))
 _CHILD = Path(kernel_child.__file__)
 

@@ -69,8 +69,9 @@ __all__ = ["dynamics_residual", "momentum_terms", "Kernel", "ResidualEvaluator",
 
 BACKENDS = ("compiled", "numpy")
 # The modules the generated code is derived from: the recursion, the arm it reads and this one
-# (the generators); systems.codegen.kernel_build adds its own. tests/test_kernel_cache.py checks
-# they import no other limb_mpc module, so an edit anywhere the generated C depends on gives a new key.
+# (the generators); systems.codegen.kernel_build adds its own. tests/systems/test_kernel_cache.py
+# checks they import no other limb_mpc module, so an edit anywhere the generated C depends on gives
+# a new key.
 GENERATOR_SOURCES = (Path(dynamics.__file__), Path(arm_parameters.__file__), Path(__file__))
 # The arm's parameters the recursion reads: each one's bytes are part of every key.
 _ARM_FIELDS = ("a", "d", "alpha", "theta_offset", "mass", "com", "inertia", "gravity")

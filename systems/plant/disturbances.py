@@ -32,7 +32,7 @@ impulse of the force (to first order in dt its momentum changes by the integral 
 physically meaningful preview. For a sinusoid of amplitude M sampled at ``t_k = 0.05 k`` (10 Hz,
 so a step is half a period), the point value is ``M sin(pi k + phase)`` while the step mean is
 ``(2 M / pi) cos(pi k + phase)``; the two are in quadrature and neither is zero for every phase
-(checked numerically in ``tests/test_disturbances.py``):
+(checked numerically in ``tests/systems/test_disturbances.py``):
 
 * phase 0 (the thesis gives no phase): every point value is 0, so a point-value preview sees no
   disturbance at all, while the step means alternate +-2M/pi (+-2.55 N for M = 4 N): each

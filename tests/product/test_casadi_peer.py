@@ -19,7 +19,7 @@ import pytest
 
 from limb_mpc.diagrams.runner import run_scenario
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "casadi_closed_loop.py"
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "casadi_closed_loop.py"
 
 
 @pytest.fixture(scope="module")

@@ -4,12 +4,12 @@ by the command line (exit 2, ``error: ...``) and by the Python API (a ``ValueErr
 very same message; the API names a ``--set`` pair by its value written as YAML, which is what
 the cases here type).
 
-The explicit cases are those tests/test_scenarios.py does not already cover (it covers unknown
-keys in the controller, a disturbance and the root, the wrong types of its list, a missing file,
-an unknown scenario name, a YAML syntax error, an empty file, a duplicate key, link 4, a distance
-past the link, five NaN/inf cases, a negative mass, an initial angle past joint 2's limit, a
-state list of the wrong length, duration 0, window_steps 0, an unknown integration scheme,
-variant errors and the desired-posture warning; tests/test_cli.py covers the warning in
+The explicit cases are those tests/scenarios/test_scenarios.py does not already cover (it covers
+unknown keys in the controller, a disturbance and the root, the wrong types of its list, a missing
+file, an unknown scenario name, a YAML syntax error, an empty file, a duplicate key, link 4, a
+distance past the link, five NaN/inf cases, a negative mass, an initial angle past joint 2's limit,
+a state list of the wrong length, duration 0, window_steps 0, an unknown integration scheme,
+variant errors and the desired-posture warning; tests/cli/test_cli.py covers the warning in
 metrics.json). Then hypothesis: random bad values at random key paths of Case 1, and random
 unknown keys at random depths, through the validation that ``limb-mpc run`` does before it runs.
 """

@@ -167,7 +167,7 @@ def test_the_kernel_hands_over_to_the_generic_iteration_where_it_cannot_go():
         pytest.skip("the condensed kernel needs a C compiler")
     solver = SqpSolver(problem)
     # Joint 1 just above its lower limit spinning down at 6 rad/s: no torque stops it inside
-    # the window (tests/test_sqp_controller.py's infeasible window).
+    # the window (tests/systems/test_sqp_controller.py's infeasible window).
     update = problem.describe(np.array([limb.q_lower[0] + 0.05, -1.0, 0.0]),
                               np.array([-6.0, 0.0, 0.0]), np.zeros(3), np.zeros(3),
                               problem.modelled_forces(0.0))

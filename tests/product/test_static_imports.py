@@ -19,7 +19,7 @@ import pytest
 
 pytestmark = [pytest.mark.slow, pytest.mark.typing]
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 GATED_RULES = {"reportMissingImports", "reportUndefinedVariable", "reportMissingModuleSource"}
 
 

@@ -10,7 +10,7 @@ from limb_mpc.cli import main
 from limb_mpc.scenarios.reference import SECTIONS, documented_fields, field_doc, schema_reference
 from limb_mpc.scenarios.schema import ARM_PRESETS, ARM_SEGMENTS, SIMULATOR_DOCS
 
-DOCS = Path(__file__).resolve().parents[1] / "docs" / "scenarios.md"
+DOCS = Path(__file__).resolve().parents[2] / "docs" / "scenarios.md"
 
 
 def test_docs_scenarios_md_is_the_generated_reference():

@@ -14,7 +14,7 @@ from limb_mpc.diagrams.run_folder import load_run
 from limb_mpc.systems.body.arm_parameters import ArmParameters
 from tests.synthetic_runs import make_run_folder
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 

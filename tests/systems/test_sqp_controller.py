@@ -103,11 +103,11 @@ def test_sqp_closed_loop_is_ipopts_at_1e_10(arm):
 
 
 def test_an_infeasible_window_is_relaxed_as_ipopt_and_snopt_relax_it():
-    """Joint 1 starts just above its lower limit spinning down at 6 rad/s (tests/test_faults.py):
-    no torque stops it inside the window, so every solver finds the limits infeasible at the
-    first update and solves again without them, to the same closed loop. (SNOPT at 1e-10 stops
-    there with its info 41, "current point cannot be improved", and holds the torque; at 1e-8 it
-    relaxes as the others do.)"""
+    """Joint 1 starts just above its lower limit spinning down at 6 rad/s
+    (tests/systems/test_faults.py): no torque stops it inside the window, so every solver finds the
+    limits infeasible at the first update and solves again without them, to the same closed loop.
+    (SNOPT at 1e-10 stops there with its info 41, "current point cannot be improved", and holds the
+    torque; at 1e-8 it relaxes as the others do.)"""
     limb = ArmParameters.upper_limb_50th()
     q0 = np.array([limb.q_lower[0] + 0.05, -1.0, 0.0])
     v0 = np.array([-6.0, 0.0, 0.0])

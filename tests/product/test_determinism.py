@@ -4,11 +4,11 @@ wall-clock measurements may differ: in metrics.json ``wall_time_s``, ``solve_tim
 and ``solve_time_ms_p95`` (the only timing entries of diagrams.metrics.variant_metrics), in
 timeseries.npz the ``solver_status`` column ``SolverStatus.SOLVE_TIME``.
 
-tests/test_cli.py already compares the arrays of a 0.3 s Case 1 run serially and with one process
-per variant (``--jobs 3``), and of a rerun from the resolved scenario.yaml. Here: metrics.json,
-a run repeated in the same process, and ``--jobs 2``, fewer processes than variants, so one
-worker runs two variants in turn; for a 0.5 s Case 1 (the push starts at 0.4 s) and for Case 3
-up to the end of its second push (two disturbances, 0.3-1.0 s and 1.3-2.0 s).
+tests/cli/test_cli.py already compares the arrays of a 0.3 s Case 1 run serially and with one
+process per variant (``--jobs 3``), and of a rerun from the resolved scenario.yaml. Here:
+metrics.json, a run repeated in the same process, and ``--jobs 2``, fewer processes than variants,
+so one worker runs two variants in turn; for a 0.5 s Case 1 (the push starts at 0.4 s) and for Case
+3 up to the end of its second push (two disturbances, 0.3-1.0 s and 1.3-2.0 s).
 """
 
 import json

@@ -101,8 +101,8 @@ def test_a_problem_whose_torque_box_tiring_muscles_narrowed_is_handed_on_fresh()
 
 
 def test_a_controller_given_a_problem_shares_it_as_built(limb):
-    """Nothing an update does stays in a problem (tests/test_mpc.py runs a tired controller and
-    a fresh one on one problem): a controller given one shares it as built, with nothing to set
+    """Nothing an update does stays in a problem (tests/systems/test_mpc.py runs a tired controller
+    and a fresh one on one problem): a controller given one shares it as built, with nothing to set
     back, and its own solver's program starts from the model's torque box."""
     problem = ModelPredictiveController(limb).problem
     controller = ModelPredictiveController(limb, problem=problem)

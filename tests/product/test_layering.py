@@ -14,18 +14,13 @@ import re
 import tomllib
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SETUPTOOLS = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
 FOLDERS = {package: ROOT / SETUPTOOLS["package-dir"][package]
            for package in SETUPTOOLS["packages"]}
 
 # The layers, lowest first: a module may import its own layer's and lower layers' modules.
 LAYERS = ("limb_mpc.systems", "limb_mpc.scenarios", "limb_mpc.diagrams", "limb_mpc")
-
-# Upward imports known to be on their way out: (file, imported module) -> why it goes. Delete an
-# entry once its import is gone (test_every_known_upward_import_still_exists says when).
-KNOWN_UPWARD = {}
-
 
 def modules() -> dict[str, Path]:
     """Every module of the installed package by its dotted name (a package by its own)."""
@@ -89,16 +84,9 @@ def upward_imports() -> list[tuple[str, str, str]]:
 
 
 def test_no_lower_layer_imports_a_higher_one():
-    offending = [report for file, target, report in upward_imports()
-                 if (file, target) not in KNOWN_UPWARD]
+    offending = [report for _, _, report in upward_imports()]
     assert not offending, ("a lower layer imports a higher one (move the shared name down):\n"
                            + "\n".join(offending))
-
-
-def test_every_known_upward_import_still_exists():
-    found = {(file, target) for file, target, _ in upward_imports()}
-    gone = [entry for entry in KNOWN_UPWARD if entry not in found]
-    assert not gone, f"no longer imported, delete from KNOWN_UPWARD in {__file__}: {gone}"
 
 
 ROOMS = {package.rpartition(".")[2]: folder for package, folder in FOLDERS.items()
