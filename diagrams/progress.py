@@ -4,7 +4,9 @@ Both draw through one :class:`ProgressBoard`. On a terminal its live lines are r
 below the lines already finished, so several variants running in parallel each keep their own
 line; elsewhere (a pipe, a log file) a live line is printed at most every
 :data:`PLAIN_PERIOD_S` seconds, and finished lines as they come. Progress never goes to standard
-output, where ``limb-mpc run`` prints its table.
+output, where ``limb-mpc run`` prints its table. Progress is optional: the board writes through
+an :class:`OptionalStream`, so a standard error that is closed, full or a pipe whose reader has
+gone is given up on at its first failure and never takes a run or a sweep down.
 
 A variant reports as it is simulated: :func:`limb_mpc.diagrams.simulation.simulate` calls its
 ``progress(simulated time, wall time)`` from the Simulator's monitor every
@@ -12,6 +14,7 @@ A variant reports as it is simulated: :func:`limb_mpc.diagrams.simulation.simula
 worker puts those reports on a queue that the main process reads (:mod:`limb_mpc.diagrams.runner`).
 """
 
+import errno
 import math
 import shutil
 import sys
@@ -19,7 +22,8 @@ import time
 
 from limb_mpc.systems.control.mpc_status import SolverStatus
 
-__all__ = ["PLAIN_PERIOD_S", "ProgressBoard", "RunProgress", "time_left", "variant_line"]
+__all__ = ["PLAIN_PERIOD_S", "OptionalStream", "ProgressBoard", "RunProgress", "note",
+           "time_left", "variant_line"]
 
 # Off a terminal a live line is a new line of text, not a redraw: at most one per this many
 # seconds per line keeps a log readable.
@@ -28,6 +32,74 @@ _BAR_WIDTH = 20
 # Before this fraction of the duration is simulated, the rate is mostly the first solves' and
 # the set-up's, not the run's: no estimate is shown.
 _WARM_UP_FRACTION = 0.01
+
+
+class OptionalStream:
+    """A text stream for output that may be lost (progress, warnings): the first write or flush
+    that fails (``OSError``: a full disk, a reader gone; ``ValueError``: a closed file) gives the
+    stream up, its error kept in :attr:`lost`, and nothing more is written to it. ``None`` (what
+    Python gives a process started with its standard error closed) is a stream whose first
+    write fails, its error saying ``name`` is closed. ``on_lost(error)``, if given, is called
+    once, when the stream is given up."""
+
+    def __init__(self, stream, on_lost=None, name: str = "the stream"):
+        self.stream = stream
+        self.on_lost = on_lost
+        self.name = name
+        self.lost: Exception | None = None
+
+    def write(self, text: str) -> int:
+        if self.lost is None:
+            try:
+                if self.stream is None:
+                    raise OSError(errno.EBADF, f"{self.name} is closed")
+                self.stream.write(text)
+            except (OSError, ValueError) as error:
+                self._give_up(error)
+        return len(text)
+
+    def flush(self) -> None:
+        if self.lost is None and self.stream is not None:
+            try:
+                self.stream.flush()
+            except (OSError, ValueError) as error:
+                self._give_up(error)
+
+    def isatty(self) -> bool:
+        if self.lost is not None or self.stream is None:
+            return False
+        try:
+            return bool(self.stream.isatty())
+        except (AttributeError, OSError, ValueError):
+            return False
+
+    def fileno(self) -> int:
+        if self.stream is None:
+            raise OSError(errno.EBADF, f"{self.name} is closed")
+        return self.stream.fileno()
+
+    def __getattr__(self, name):  # encoding, errors, buffer...: the stream's own
+        if name in ("stream", "name") or self.stream is None:
+            raise AttributeError(name)
+        return getattr(self.stream, name)
+
+    def _give_up(self, error: Exception) -> None:
+        self.lost = error
+        if self.on_lost is not None:
+            self.on_lost(error)
+
+
+def optional(stream) -> OptionalStream:
+    """``stream`` as an :class:`OptionalStream` (itself if it is one)."""
+    return stream if isinstance(stream, OptionalStream) else OptionalStream(stream)
+
+
+def note(text: str) -> None:
+    """Print ``text`` as a line on standard error, as optional output: if standard error fails
+    the line is lost, and nothing is raised."""
+    stream = optional(sys.stderr)
+    stream.write(text + "\n")
+    stream.flush()
 
 
 def time_left(done: float, total: float, elapsed_s: float) -> float:
@@ -59,11 +131,11 @@ def variant_line(label: str, simulated_s: float, duration_s: float, wall_s: floa
 
 class ProgressBoard:
     """Live lines, one per key, under the lines already finished, on ``stream`` (standard error
-    by default). ``enabled=False`` draws nothing; ``finish`` lines are printed even then only
-    if ``keep_finished``."""
+    by default), written through an :class:`OptionalStream`. ``enabled=False`` draws nothing;
+    ``finish`` lines are printed even then only if ``keep_finished``."""
 
     def __init__(self, stream=None, enabled: bool = True, keep_finished: bool = True):
-        self.stream = stream or sys.stderr
+        self.stream = optional(sys.stderr if stream is None else stream)
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.enabled = enabled
         self.keep_finished = keep_finished

@@ -28,18 +28,19 @@ times; every other column is the same on every engine and worker count.
 import contextlib
 import csv
 import fcntl
+import io
 import itertools
 import json
 import os
-import sys
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 from limb_mpc.diagrams.pool import check_jobs
-from limb_mpc.diagrams.progress import ProgressBoard, time_left
-from limb_mpc.diagrams.run_folder import json_safe, write_run
+from limb_mpc.diagrams.progress import ProgressBoard, note, time_left
+from limb_mpc.diagrams.run_folder import MissingRunFile, RunFolderError, json_safe, write_run
 from limb_mpc.diagrams.sweep_engines import check_scheduler, open_engine
 from limb_mpc.scenarios.closed_loop import closed_loop
 from limb_mpc.scenarios.errors import ScenarioError
@@ -49,7 +50,7 @@ from limb_mpc.scenarios.yaml_io import dump_yaml, flow_yaml
 __all__ = ["SWEEP_FILE", "RESULTS_FILE", "POINTS_FOLDER", "RUNS_FOLDER", "LOCK_FILE",
            "LEAD_COLUMNS", "TIMING_COLUMNS", "ENVIRONMENT_PROBE", "SweepSummary",
            "SweepEnvironmentError", "ProgressLine", "plot_sweep_folder", "prepare_sweep",
-           "run_sweep", "read_results", "is_sweep_folder"]
+           "run_sweep", "read_results", "read_results_table", "is_sweep_folder"]
 
 SWEEP_FILE = "sweep.yaml"
 RESULTS_FILE = "results.csv"
@@ -113,8 +114,12 @@ def _check_same_sweep(prepared: PreparedSweep) -> None:
         recorded = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         return
-    except (OSError, UnicodeDecodeError) as error:
-        raise ScenarioError(f"{path}: cannot read the folder's sweep: {error}") from None
+    except UnicodeDecodeError as error:
+        raise ScenarioError(f"{path}: not text (not UTF-8 at byte {error.start}), so the "
+                            f"folder's sweep is damaged; choose another folder") from None
+    except OSError as error:
+        raise ScenarioError(f"{path}: cannot read the folder's sweep: "
+                            f"{error.strerror or error}") from None
     if _body(recorded) != _body(_resolved_sweep(prepared)):
         raise ScenarioError(f"{prepared.out}: --out: holds another sweep (its {SWEEP_FILE} is "
                             f"not {prepared.spec.path} resolved); choose another folder, got "
@@ -150,7 +155,7 @@ def _resolved_sweep(prepared: PreparedSweep) -> str:
 @contextlib.contextmanager
 def _locked(out: Path):
     """Hold the folder's lock for the block; a sweep already holding it is refused."""
-    with open(out / LOCK_FILE, "a+", encoding="utf-8") as lock:
+    with open(out / LOCK_FILE, "a+", encoding="utf-8", errors="replace") as lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -268,9 +273,66 @@ def _write_results(prepared: PreparedSweep) -> Path:
 
 
 def read_results(folder) -> list[dict]:
-    """The rows of a sweep folder's ``results.csv`` as dictionaries of text."""
-    with open(Path(folder) / RESULTS_FILE, newline="", encoding="utf-8") as stream:
-        return list(csv.DictReader(stream))
+    """The rows of a sweep folder's ``results.csv`` as dictionaries of text
+    (:func:`read_results_table`)."""
+    return read_results_table(folder)[1]
+
+
+def read_results_table(folder) -> tuple[list[str], list[dict]]:
+    """A sweep folder's ``results.csv``: its columns, and its rows as dictionaries of text.
+
+    A table that is not one a sweep writes raises :class:`RunFolderError` naming the file and
+    what is wrong: missing (:class:`MissingRunFile`), not text, empty, cut mid-row (the sweep
+    writes whole rows, each ending a line), not a limb-mpc results table (a lead column,
+    ``status`` or ``error`` missing), or a row whose ``index`` or ``status`` no sweep writes.
+    """
+    path = Path(folder) / RESULTS_FILE
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise MissingRunFile(f"{path}: missing, so {path.parent} is not a sweep folder (a "
+                             f"sweep writes it as it ends)") from None
+    except OSError as error:
+        raise RunFolderError(f"{path}: cannot be read: {error.strerror or error}") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise RunFolderError(f"{path}: not text (not UTF-8 at byte {error.start}); the sweep "
+                             f"folder is damaged, rerun the sweep") from None
+    if "\0" in text:
+        raise RunFolderError(f"{path}: not text (a NUL byte at character {text.index(chr(0))}); "
+                             f"the sweep folder is damaged, rerun the sweep")
+    if not text.strip():
+        raise RunFolderError(f"{path}: empty (no header row); rerun the sweep to write it")
+    try:
+        table = list(csv.reader(io.StringIO(text, newline=""), strict=True))
+    except csv.Error as error:
+        raise RunFolderError(f"{path}: not a CSV table ({error}); the sweep folder is damaged, "
+                             f"rerun the sweep") from None
+    columns, lines = table[0], table[1:]
+    missing = [c for c in (*LEAD_COLUMNS, "status", "error") if c not in columns]
+    if missing:
+        raise RunFolderError(f"{path}: not a limb-mpc results table (missing columns "
+                             f"{', '.join(missing)})")
+    if not text.endswith("\n") or any(len(line) != len(columns) for line in lines[-1:]):
+        raise RunFolderError(f"{path}: cut mid-row: its last row is incomplete (a sweep ends "
+                             f"every row with a line end); rerun the same sweep command to "
+                             f"write it again from the records")
+    rows = []
+    for number, line in enumerate(lines, start=1):
+        if len(line) != len(columns):
+            raise RunFolderError(f"{path}: row {number}: must have {len(columns)} cells, as "
+                                 f"the header has, got {len(line)}")
+        row = dict(zip(columns, line))
+        if not re.fullmatch(r"\d+", row["index"]):
+            raise RunFolderError(f"{path}: row {number}: index: must be a whole number, got "
+                                 f"{row['index']!r}")
+        if row["status"] not in RECORD_STATUSES:
+            raise RunFolderError(f"{path}: row {number}: status: must be "
+                                 f"{', '.join(RECORD_STATUSES[:-1])} or {RECORD_STATUSES[-1]}, "
+                                 f"got {row['status']!r}")
+        rows.append(row)
+    return columns, rows
 
 
 def plot_sweep_folder(folder) -> list[Path]:
@@ -281,11 +343,7 @@ def plot_sweep_folder(folder) -> list[Path]:
 
     folder = Path(folder)
     spec = read_sweep(folder / SWEEP_FILE)
-    try:
-        rows = read_results(folder)
-    except OSError as error:
-        raise ScenarioError(f"{folder / RESULTS_FILE}: cannot read the sweep's results: "
-                            f"{error.strerror or error}") from None
+    rows = read_results(folder)
     grid = [key for key, values in spec.grid.items() if len(values) > 1]
     return plot_sweep(folder, rows, grid + list(spec.distributions), grid,
                       fixed_keys=[key for key in spec.grid if key not in grid],
@@ -359,8 +417,8 @@ def _run_locked(prepared: PreparedSweep, engine, keep_runs: bool, progress) -> S
         record = _read_record(path)
         if isinstance(record, str):
             redone += 1
-            print(f"warning: {path}: damaged record ({record}): running point {point.index} "
-                  f"variant {variant} again", file=sys.stderr)
+            note(f"warning: {path}: damaged record ({record}): running point {point.index} "
+                 f"variant {variant} again")
         if not isinstance(record, dict):
             todo.append((point, variant))
     summary = SweepSummary(out, sum(len(p.variants) for p in prepared.points),
@@ -374,9 +432,8 @@ def _run_locked(prepared: PreparedSweep, engine, keep_runs: bool, progress) -> S
     def take(job, record):
         if isinstance(record, BaseException):
             summary.lost += 1
-            print(f"warning: point {job['index']} variant {job['variant']}: lost "
-                  f"({type(record).__name__}: {record}); a rerun runs it again",
-                  file=sys.stderr)
+            note(f"warning: point {job['index']} variant {job['variant']}: lost "
+                 f"({type(record).__name__}: {record}); a rerun runs it again")
             return
         if keep_runs and "arrays" in record:
             _keep_run(out, points[job["point"]], job["variant"], job["scenario"], record)

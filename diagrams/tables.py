@@ -203,14 +203,11 @@ def load_sweep(folder):
     (an empty cell missing), ``status`` a category, ``point``, ``variant`` and ``error`` text, and
     each swept key's values parsed back from YAML (numbers as floats, a one-element list
     ``[0.1]`` as its number, anything else as the parsed value)."""
-    from limb_mpc.diagrams.sweep import RESULTS_FILE, SWEEP_FILE
+    from limb_mpc.diagrams.sweep import SWEEP_FILE, read_results_table
 
     pd = _pandas()
-    path = Path(folder) / RESULTS_FILE
-    if not path.is_file():
-        raise run_folder.MissingRunFile(f"{path}: missing, so {path.parent} is not a sweep "
-                                        f"folder (a sweep writes it as it ends)")
-    raw = pd.read_csv(path, dtype=str, keep_default_na=False)
+    columns, rows = read_results_table(folder)  # a damaged table is named, as load_run does
+    raw = pd.DataFrame(rows, columns=columns, dtype=str)
     swept = _swept_keys(Path(folder) / SWEEP_FILE)
     table = pd.DataFrame(index=raw.index)
     for column in raw.columns:
@@ -231,16 +228,27 @@ def load_sweep(folder):
 def _swept_keys(path: Path) -> set | None:
     """The key paths that a sweep folder's ``sweep.yaml`` sweeps (its grid and random keys),
     read as plain YAML; None without the file, when a column that is no bare name is a key
-    path."""
+    path. A file that is there but damaged raises :class:`RunFolderError` naming it."""
     try:
         spec = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError):
+    except FileNotFoundError:
         return None
+    except UnicodeDecodeError as error:
+        raise run_folder.RunFolderError(f"{path}: not text (not UTF-8 at byte {error.start})"
+                                        ) from None
+    except OSError as error:
+        raise run_folder.RunFolderError(f"{path}: cannot be read: {error.strerror or error}"
+                                        ) from None
+    except yaml.YAMLError as error:
+        raise run_folder.RunFolderError(f"{path}: not valid YAML, truncated or damaged "
+                                        f"({' '.join(str(error).split())})") from None
     if not isinstance(spec, dict):
-        return None
+        raise run_folder.RunFolderError(f"{path}: must hold the sweep, a YAML mapping, got "
+                                        f"{type(spec).__name__}")
     random = spec.get("random")
     keys = random.get("keys") if isinstance(random, dict) else None
-    return set(spec.get("grid") or {}) | set(keys or {})
+    grid = spec.get("grid")
+    return set(grid if isinstance(grid, dict) else {}) | set(keys or {})
 
 
 def _number_column(pd, text):

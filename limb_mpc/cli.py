@@ -80,14 +80,67 @@ def _solver_chatter_to_stderr():
 def _report(text: str, written: str) -> None:
     """Print the report on stdout; raise :class:`_ReportLost` naming ``written`` if it cannot be
     (a reader gone, BrokenPipeError, is left to main)."""
+    print(text)
+    sys.stdout.flush()
+    _check_stdout(f"{written}, but its report")
+
+
+def _check_stdout(what: str) -> None:
+    """Raise what became of standard output, if it failed: BrokenPipeError for a reader gone
+    (left to main), else :class:`_ReportLost` saying ``what`` could not be written."""
+    lost = getattr(sys.stdout, "lost", None)
+    if isinstance(lost, BrokenPipeError):
+        raise BrokenPipeError(*lost.args)
+    if lost is not None:
+        raise _ReportLost(f"{what} could not be written to standard output: "
+                          f"{getattr(lost, 'strerror', None) or lost}")
+
+
+def _to_devnull(fd: int) -> None:
+    """Point ``fd`` at the null device, so that the solvers' libraries, processes started later
+    and the interpreter's last flush find a descriptor that takes anything."""
+    null = os.open(os.devnull, os.O_RDWR)
+    if null != fd:
+        os.dup2(null, fd)
+        os.close(null)
+
+
+def _is_open(fd: int) -> bool:
     try:
-        print(text)
+        os.fstat(fd)
+    except OSError:
+        return False
+    return True
+
+
+@contextlib.contextmanager
+def _optional_streams():
+    """Standard output and error as :class:`~limb_mpc.diagrams.progress.OptionalStream`: one that
+    fails (closed, full, a reader gone) is given up on once and its descriptor pointed at the
+    null device, and nothing written to it raises. What became of standard output decides the
+    exit code (:func:`_check_stdout`); standard error carries only what may be lost (progress,
+    warnings, the messages of a failure, which the exit code says too).
+
+    A descriptor 0, 1 or 2 closed at the start is opened on the null device first: else the
+    next file opened would take its number, and the solvers' chatter would be written into it.
+    """
+    from limb_mpc.diagrams.progress import OptionalStream
+
+    closed = {fd: not _is_open(fd) for fd in (0, 1, 2)}
+    for fd, is_closed in closed.items():
+        if is_closed:
+            _to_devnull(fd)
+    given = sys.stdout, sys.stderr
+    sys.stdout = OptionalStream(None if closed[1] else sys.stdout, name="standard output",
+                                on_lost=lambda error: _to_devnull(1))
+    sys.stderr = OptionalStream(None if closed[2] else sys.stderr, name="standard error",
+                                on_lost=lambda error: _to_devnull(2))
+    try:
+        yield
+    finally:
         sys.stdout.flush()
-    except BrokenPipeError:
-        raise
-    except OSError as error:
-        raise _ReportLost(f"{written}, but its report could not be written to standard output: "
-                          f"{error.strerror or error}") from None
+        sys.stderr.flush()
+        sys.stdout, sys.stderr = given
 
 
 class _Parser(argparse.ArgumentParser):
@@ -394,27 +447,22 @@ _COMMANDS = {"list": _list, "schema": _schema, "run": _run, "sweep": _sweep, "pl
 def main(argv=None) -> int:
     """Run the command line; return the exit code (see the module docstring)."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    with _optional_streams():
+        return _main(argv)
+
+
+def _main(argv: list) -> int:
     debug = "--debug" in argv
     try:
         with stop_signals_raise():
             args = _build_parser().parse_args(argv)
             code = _COMMANDS[args.command](args)
-            # Output to a pipe is buffered: a reader already gone fails this flush, caught
-            # below, rather than the interpreter's last one, which would exit 120.
-            try:
-                sys.stdout.flush()
-            except BrokenPipeError:
-                raise
-            except OSError as error:
-                raise _ReportLost(f"{args.command} is done, but its output could not be "
-                                  f"written to standard output: {error.strerror or error}"
-                                  ) from None
+            # Output to a pipe is buffered: a reader already gone fails this flush.
+            sys.stdout.flush()
+            _check_stdout(f"{args.command} is done, but its output")
         return code
     except _ReportLost as error:
         print(f"error: {error}", file=sys.stderr)
-        # What stdout still buffers would fail again at the interpreter's final flush (exit
-        # 120 instead of 3): send it to devnull.
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 3
     except SystemExit as exit_:  # --help
         return exit_.code if isinstance(exit_.code, int) else 0
@@ -422,9 +470,7 @@ def main(argv=None) -> int:
         print(f"interrupted ({signal_name(error)})", file=sys.stderr)
         return exit_code(error)
     except BrokenPipeError:
-        # The reader went away (`limb-mpc list | head`): not an error of ours. Point stdout at
-        # devnull so the interpreter's final flush does not raise again.
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        # The reader went away (`limb-mpc list | head`): not an error of ours.
         return 0
     except Exception as error:
         if isinstance(error, _bad_input_kinds()):
