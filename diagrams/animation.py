@@ -28,7 +28,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from limb_mpc.diagrams.plots import run_title, variant_label
-from limb_mpc.diagrams.run_folder import RunFolderError, animations_folder, load_run
+from limb_mpc.diagrams.run_folder import (RunFolderError, animations_folder, fitting_name,
+                                          load_run_to_draw)
 from limb_mpc.systems.body.dynamics import link_poses
 
 __all__ = ["joint_positions", "disturbance_points", "desired_ghosts", "frame_indices",
@@ -94,7 +95,7 @@ def animate_run(run_dir, variant: str | None = None, out=None, fps: int = 20) ->
     (:func:`default_animation_path` unless ``out`` is given). One frame per 1/fps s of
     simulated time, played in real time."""
     run_dir = Path(run_dir)
-    saved = load_run(run_dir)
+    saved = load_run_to_draw(run_dir)
     if not saved.variants:
         raise ValueError(f"{run_dir}: holds no variant arrays")
     variant = variant or next(iter(saved.variants))
@@ -172,7 +173,7 @@ def replacing(out: Path, what: str = "animation"):
     """A file beside ``out`` to write, renamed over ``out`` once the block is done, so a failed
     or interrupted writer leaves ``out`` as it was and no partial file; an error writing it
     (a full disk) is a :class:`RunFolderError` naming ``out`` and ``what`` it is."""
-    partial = out.with_name(f".{out.stem}.partial-{os.getpid()}{out.suffix}")
+    partial = out.with_name(fitting_name(f".{out.stem}", f".partial-{os.getpid()}{out.suffix}"))
     try:
         yield partial
         os.replace(partial, out)

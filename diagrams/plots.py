@@ -35,7 +35,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from limb_mpc.diagrams import metrics
-from limb_mpc.diagrams.run_folder import TIMESERIES_FILE, load_run
+from limb_mpc.diagrams.run_folder import TIMESERIES_FILE, load_run_to_draw
 
 __all__ = ["plot_run", "plot_sweep", "key_label", "variant_label", "variant_colors", "run_title", "joint_grid",
            "plot_hand_error", "plot_hand_path"]
@@ -549,7 +549,7 @@ def plot_run(run_dir, cumulative: bool | None = None) -> list[Path]:
     window sizes (names starting ``window_``), as in the thesis's Case 4.
     """
     run_dir = Path(run_dir)
-    saved = load_run(run_dir)
+    saved = load_run_to_draw(run_dir)
     variants, run_metrics = saved.variants, saved.metrics
     if not variants:
         raise ValueError(f"{run_dir / TIMESERIES_FILE}: holds no variant arrays")

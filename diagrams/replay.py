@@ -26,7 +26,7 @@ import numpy as np
 from limb_mpc.diagrams.animation import (ARROW_REACH_FRACTION, desired_ghosts, replacing,
                                          disturbance_points, frame_indices, joint_positions)
 from limb_mpc.diagrams.plots import run_title, variant_label
-from limb_mpc.diagrams.run_folder import RunFolderError, load_run
+from limb_mpc.diagrams.run_folder import RunFolderError, load_run_to_draw
 from limb_mpc.diagrams.tables import MissingExtraError
 
 __all__ = ["write_replay", "replay_figure", "MissingViewerError"]
@@ -236,7 +236,7 @@ def write_replay(run_dir, out, variant: str | None = None, fps: int = 20) -> Pat
     if not out.parent.is_dir():
         why = "is not a folder" if out.parent.exists() else "does not exist"
         raise RunFolderError(f"{out}: --html: its folder {out.parent} {why}")
-    saved = load_run(run_dir)
+    saved = load_run_to_draw(run_dir)
     variant = variant or next(iter(saved.variants))
     if variant not in saved.variants:
         raise ValueError(f"variant: must be one of {', '.join(saved.variants)}, got {variant!r}")

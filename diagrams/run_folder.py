@@ -37,7 +37,9 @@ saved as numpy unicode arrays, so no pickle is needed (or allowed) to read it.
 A folder that cannot be read as a run, a file truncated or damaged, an array missing or of the
 wrong shape, an npz holding pickled objects, is a :class:`RunFolderError`: one line naming the
 file and what is wrong (:func:`load_run`, the one reader); a missing file is also a
-``FileNotFoundError``.
+``FileNotFoundError``. Figures, animations and replays read a folder through
+:func:`load_run_to_draw`, which ends each variant at its last finite sample: a run that diverged
+may hold infinities or NaN at its end, and what came before is still worth drawing.
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -68,6 +71,11 @@ __all__ = [
     "RunFolderError",
     "MissingRunFile",
     "load_run",
+    "load_run_to_draw",
+    "finite_part",
+    "NAME_MAX",
+    "fitting_name",
+    "check_name_lengths",
     "write_run",
     "is_run_folder",
     "animations_folder",
@@ -107,6 +115,34 @@ ARRAY_SHAPES = {
 # The arrays every figure and animation reads; older folders may lack the others.
 REQUIRED_ARRAYS = ("t", "q", "v", "tau", "force", "solver_t", "solver_status",
                    "solver_status_columns", "qd", "disturbance_points")
+
+
+# The longest file name, in bytes, of the file systems limb-mpc writes to (ext4, XFS, Btrfs, tmpfs,
+# APFS): a longer one cannot be made whatever the folder.
+NAME_MAX = 255
+
+
+def fitting_name(head: str, tail: str, room: int = 0) -> str:
+    """``head + tail`` with ``head`` cut (whole characters, from its end) so that the name and
+    ``room`` more bytes fit :data:`NAME_MAX`: the temporary names beside an output
+    (``.<name>.partial-...``) fit whenever the output's own name does."""
+    limit = NAME_MAX - room - len(os.fsencode(tail))
+    while len(os.fsencode(head)) > limit:
+        head = head[:-1]
+    return head + tail
+
+
+def check_name_lengths(path, where: str) -> None:
+    """Raise :class:`~limb_mpc.scenarios.errors.ScenarioError` naming ``where`` if a part of
+    ``path`` is longer than a file name can be (:data:`NAME_MAX` bytes)."""
+    from limb_mpc.scenarios.errors import ScenarioError
+
+    for part in Path(path).parts:
+        size = len(os.fsencode(part))
+        if size > NAME_MAX:
+            raise ScenarioError(f"{where}: {part[:40]}... is {size} bytes long, past the "
+                                f"{NAME_MAX} bytes a file name can have; choose a shorter name, "
+                                f"got {str(path)!r}")
 
 
 class RunFolderError(ValueError):
@@ -212,6 +248,57 @@ def load_run(folder) -> SavedRun:
             raise RunFolderError(f"{scenario_path}: must hold the resolved scenario, a YAML "
                                  f"mapping, got {got}")
     return SavedRun(folder, variants, metrics, scenario)
+
+
+def load_run_to_draw(folder) -> SavedRun:
+    """:func:`load_run`, each variant cut to its samples before the first one that is not
+    finite (:func:`finite_part`), with a warning line on standard error for each variant cut.
+    Raises :class:`RunFolderError` naming the file and the array if a variant has nothing
+    finite to draw."""
+    from limb_mpc.diagrams.progress import note
+
+    saved = load_run(folder)
+    path = saved.folder / TIMESERIES_FILE
+    for variant in list(saved.variants):
+        arrays, cut = finite_part(path, variant, saved.variants[variant])
+        saved.variants[variant] = arrays
+        if cut:
+            note(f"warning: {cut}")
+    return saved
+
+
+def finite_part(path: Path, variant: str, arrays: dict) -> tuple[dict, str]:
+    """A variant's ``arrays`` up to the first sample where ``t`` or an array of samples (N
+    rows) is not finite, and what was cut ("" if nothing): ``"<path>: <variant>/<array>: not
+    finite from t = 1.234 s on (sample 124 of 200); drawn up to there"``. The controller's
+    updates after the last sample kept are cut too. Raises :class:`RunFolderError` if the first
+    sample is not finite."""
+    t = np.asarray(arrays["t"])
+    sampled = [name for name, value in arrays.items()
+               if (ARRAY_SHAPES.get(name, ("N",))[0] == "N" and np.ndim(value) >= 1
+                   and len(value) == len(t) and np.asarray(value).dtype.kind in "fc")]
+    first, culprit = len(t), None
+    for name in ["t", *(n for n in sampled if n != "t")]:
+        bad = ~np.isfinite(np.asarray(arrays[name]).reshape(len(t), -1)).all(axis=1)
+        if bad.any() and int(np.argmax(bad)) < first:
+            first, culprit = int(np.argmax(bad)), name
+    if culprit is None:
+        return arrays, ""
+    if first == 0:
+        raise RunFolderError(f"{path}: {variant}/{culprit}: not finite from its first sample "
+                             f"on, so there is nothing to draw; the run diverged at once or the "
+                             f"folder is damaged")
+    kept = dict(arrays)
+    for name in sampled:
+        kept[name] = np.asarray(arrays[name])[:first]
+    if "solver_t" in arrays:
+        updates = np.asarray(arrays["solver_t"]) <= t[first - 1]
+        for name in ("solver_t", "solver_status"):
+            if name in arrays and len(arrays[name]) == len(updates):
+                kept[name] = np.asarray(arrays[name])[updates]
+    where = f"t = {float(t[first]):.6g} s" if np.isfinite(t[first]) else f"sample {first + 1}"
+    return kept, (f"{path}: {variant}/{culprit}: not finite from {where} on (sample {first + 1} "
+                  f"of {len(t)}); drawn up to there")
 
 
 def _read_arrays(path: Path) -> dict[str, dict[str, np.ndarray]]:
@@ -335,8 +422,9 @@ def is_run_folder(folder) -> bool:
 
 def animations_folder(folder) -> Path:
     """Where the files made from run ``folder`` afterwards go: ``<folder>.animations`` beside
-    it, so that a rerun, which replaces the run folder whole, does not delete them."""
+    it, so that a rerun, which replaces the run folder whole, does not delete them (the run's
+    name cut as much as a file name's length needs: :func:`fitting_name`)."""
     folder = Path(folder)
     if not folder.name:  # "." or "/"
         folder = folder.absolute()
-    return folder.parent / f"{folder.name}{ANIMATIONS_SUFFIX}"
+    return folder.parent / fitting_name(folder.name, ANIMATIONS_SUFFIX)

@@ -29,7 +29,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from limb_mpc.diagrams.run_folder import (ARRAY_KEYS, METRICS_FILE, SCENARIO_FILE,
-                                         TIMESERIES_FILE, json_safe, write_run)
+                                         TIMESERIES_FILE, fitting_name, json_safe, write_run)
 from limb_mpc.diagrams.simulation import UnreachableTargetWarning, simulate
 from limb_mpc.scenarios.closed_loop import ClosedLoop, closed_loop
 from limb_mpc.scenarios.errors import ScenarioError
@@ -430,7 +430,8 @@ def run_scenario(path_or_name, out=None, variants: Sequence[str] | None = None,
     try:
         for parent in made:
             parent.mkdir()
-        folder = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+        folder = Path(tempfile.mkdtemp(prefix=fitting_name(f".{out.name}", ".partial-", room=8),
+                                       dir=out.parent))  # mkdtemp adds 8 characters
     except OSError as error:
         _remove_empty(made)
         raise ScenarioError(f"{out}: --out: cannot write in {out.parent}: "

@@ -40,7 +40,8 @@ from typing import Callable
 
 from limb_mpc.diagrams.pool import check_jobs
 from limb_mpc.diagrams.progress import ProgressBoard, note, time_left
-from limb_mpc.diagrams.run_folder import MissingRunFile, RunFolderError, json_safe, write_run
+from limb_mpc.diagrams.run_folder import (MissingRunFile, RunFolderError, fitting_name,
+                                          json_safe, write_run)
 from limb_mpc.diagrams.sweep_engines import check_scheduler, open_engine
 from limb_mpc.scenarios.closed_loop import closed_loop
 from limb_mpc.scenarios.errors import ScenarioError
@@ -179,7 +180,7 @@ def _record_path(out: Path, point: str, variant: str) -> Path:
 
 
 def _write_atomically(path: Path, text: str) -> None:
-    partial = path.with_name(f".{path.name}.partial-{os.getpid()}")
+    partial = path.with_name(fitting_name(f".{path.name}", f".partial-{os.getpid()}"))
     partial.write_text(text, encoding="utf-8")
     os.replace(partial, path)
 

@@ -274,6 +274,16 @@ def _first_line(text) -> str:
     return lines[0] if lines else ""
 
 
+def _check_name_lengths(**options) -> None:
+    """Refuse, before anything runs, an output path (``--out``, ``--html``) with a part longer
+    than a file name can be."""
+    from limb_mpc.diagrams.run_folder import check_name_lengths
+
+    for option, path in options.items():
+        if path is not None:
+            check_name_lengths(path, f"--{option}")
+
+
 def _list(args) -> int:
     sections = {"scenarios (limb-mpc run NAME):": bundled_scenarios(),
                 "sweeps (limb-mpc sweep NAME --out DIR):": bundled_sweeps()}
@@ -331,6 +341,7 @@ def _run(args) -> int:
     from limb_mpc.systems.codegen.kernels import check_environment
 
     check_environment()
+    _check_name_lengths(out=args.out)
     sets = [_parse_set(text) for text in args.sets]
     if args.jobs is not None:
         check_jobs(args.jobs)  # before the scenario's warnings are printed
@@ -373,6 +384,7 @@ def _sweep(args) -> int:
     from limb_mpc.systems.codegen.kernels import check_environment
 
     check_environment()
+    _check_name_lengths(out=args.out)
     if args.jobs is not None:
         check_jobs(args.jobs)  # before the points' values are validated
     check_scheduler(args.scheduler, args.force)  # a bad address before the points' validation
@@ -420,6 +432,7 @@ def _animate(args) -> int:
 
     if args.fps < 1:
         raise ScenarioError(f"--fps: must be >= 1, got {args.fps}")
+    _check_name_lengths(out=args.out, html=args.html)
     saved = load_run(args.run_dir)  # a damaged folder is named before anything is drawn
     names = list(saved.variants)
     if args.variant is not None and args.variant not in names:

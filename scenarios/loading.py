@@ -26,6 +26,8 @@ file's ``distance`` past the hand).
 """
 
 import copy
+import re
+import unicodedata
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -333,11 +335,30 @@ def _base(source: ScenarioSource, sets: Sequence[SetArgument], where: str):
 
 
 def _scenario_name(scenario: Scenario, source: ScenarioSource, where: str) -> str:
-    name = scenario.name or source.path.stem
-    if not scenario.name:  # a given name is checked with the other fields, the stem here
-        with labelled(where):
-            check_file_name("name", name)  # a file "...yaml" has the stem ".."
+    """The scenario's ``name``, else the file's stem made a plain file name
+    (:func:`name_from_stem`). A given name is checked with the other fields."""
+    if scenario.name:
+        return scenario.name
+    name = name_from_stem(source.path.stem)
+    with labelled(where):
+        try:
+            check_file_name("name", name)
+        except ScenarioError:  # a file "...yaml" has the stem "..", which gives no name
+            fail("name", f"must be a plain file name: 1 to 100 letters, digits and _ . + -, "
+                         f"not starting with a dot; the file has no name key and its file name "
+                         f"{source.path.name!r} gives none: give it a name: key or rename the "
+                         f"file", source.path.stem)
     return name
+
+
+def name_from_stem(stem: str) -> str:
+    """A scenario file's stem as a run's name, a plain file name: accents dropped (``café``:
+    ``cafe``), each run of other characters than letters, digits and ``_ . + -`` one ``_``
+    (``my case``: ``my_case``), at most 100 characters. A stem with no ASCII letter or digit
+    (``..``, ``日本``) is returned as it is, for the check to refuse."""
+    plain = unicodedata.normalize("NFKD", stem).encode("ascii", "ignore").decode("ascii")
+    plain = re.sub(r"[^A-Za-z0-9_.+-]+", "_", plain)[:100]
+    return plain if re.match(r"[A-Za-z0-9]", plain.lstrip("._")) and plain[0] != "." else stem
 
 
 def load_scenario(path_or_name, variants: Sequence[str] | None = None, sets: Sequence = ()):
