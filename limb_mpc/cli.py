@@ -15,7 +15,8 @@ error (a short message; the traceback with ``--debug``); 2 also for a run folder
 or ``animate`` cannot read (the file and what is wrong with it), a sweep whose engine cannot be
 reached or whose folder is in use, and a sweep stopped because its first runs all failed alike
 (the environment's fault); 3 the work is done and its folder written and complete, but its
-report could not be written to standard output (a full disk, ``> /dev/full``, a device error);
+report could not be written to standard output (a full disk, ``> /dev/full``, ``>&-``, a
+device error);
 128 + the signal's number when stopped by a signal: 130 for Ctrl-C (SIGINT), 143 for SIGTERM
 (``kill``, ``timeout``), 129 for SIGHUP (the terminal closed). ``run`` and ``sweep`` check
 ``LIMB_MPC_KERNEL``, ``CC`` and ``LIMB_MPC_COMPILE_TIMEOUT`` first (exit 2 for a bad value,
@@ -25,7 +26,9 @@ folder untouched, no temporary folder and no worker process.
 Standard output carries only the report (``run``'s table, ``list``, ``schema``, ``plot``'s
 files): while a run or sweep simulates, file descriptor 1 points at standard error, so what the
 solvers' C and Fortran libraries print (SNOPT's "XXX Singular basis") goes there, in this
-process and in every worker it starts.
+process and in every worker it starts. Standard error carries only what may be lost (progress,
+warnings, messages): one that is closed, full or a pipe whose reader has gone is given up on at
+its first failure and changes no exit code (:func:`_optional_streams`).
 """
 
 import argparse
