@@ -108,6 +108,13 @@ def _to_devnull(fd: int) -> None:
         os.close(null)
 
 
+def _fileno(stream) -> int | None:
+    try:
+        return stream.fileno()
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
 def _is_open(fd: int) -> bool:
     try:
         os.fstat(fd)
@@ -134,10 +141,15 @@ def _optional_streams():
         if is_closed:
             _to_devnull(fd)
     given = sys.stdout, sys.stderr
-    sys.stdout = OptionalStream(None if closed[1] else sys.stdout, name="standard output",
-                                on_lost=lambda error: _to_devnull(1))
-    sys.stderr = OptionalStream(None if closed[2] else sys.stderr, name="standard error",
-                                on_lost=lambda error: _to_devnull(2))
+
+    def optional(stream, fd: int, name: str) -> OptionalStream:
+        # Only a stream on the descriptor itself (not a caller's StringIO) takes it with it.
+        on_fd = _fileno(stream) == fd
+        return OptionalStream(None if closed[fd] else stream, name=name,
+                              on_lost=(lambda error: _to_devnull(fd)) if on_fd else None)
+
+    sys.stdout = optional(sys.stdout, 1, "standard output")
+    sys.stderr = optional(sys.stderr, 2, "standard error")
     try:
         yield
     finally:
