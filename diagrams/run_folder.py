@@ -274,9 +274,12 @@ def finite_part(path: Path, variant: str, arrays: dict) -> tuple[dict, str]:
     updates after the last sample kept are cut too. Raises :class:`RunFolderError` if the first
     sample is not finite."""
     t = np.asarray(arrays["t"])
+    # The arrays of one row per sample (the hand's position too); not the desired postures and
+    # targets, whose rows are the task's and which need not be finite.
     sampled = [name for name, value in arrays.items()
-               if (ARRAY_SHAPES.get(name, ("N",))[0] == "N" and np.ndim(value) >= 1
-                   and len(value) == len(t) and np.asarray(value).dtype.kind in "fc")]
+               if (ARRAY_SHAPES.get(name, ("",))[0] == "N" or name == "hand")
+               and np.ndim(value) >= 1 and len(value) == len(t)
+               and np.asarray(value).dtype.kind in "fc"]
     first, culprit = len(t), None
     for name in ["t", *(n for n in sampled if n != "t")]:
         bad = ~np.isfinite(np.asarray(arrays[name]).reshape(len(t), -1)).all(axis=1)
