@@ -6,17 +6,24 @@ rises steeply with the overshoot. The moment of joint i, with ``d_u = q - q_uppe
 
     P(q, v) = - K s(d_u / b) d_u - D s(d_u / b) v  +  K s(d_l / b) d_l - D s(d_l / b) v
 
-    s(x) = 0 (x <= 0),   3 x^2 - 2 x^3 (0 < x < 1),   1 (x >= 1)
+    s(x) = 0 (x <= 0),   10 x^3 - 15 x^4 + 6 x^5 (0 < x < 1),   1 (x >= 1)
 
-is the form of OpenSim's ``CoordinateLimitForce`` (Delp et al. 2007, the class's documentation):
-a stiffness ``K`` and a damping ``D`` that rise smoothly from zero over a transition band ``b``
-past the limit, so the moment is exactly zero inside the range and its slope continuous at the
-limit (no kink for the integrator to hunt). The stiffness part is conservative, with the potential
+is OpenSim's ``CoordinateLimitForce`` (Delp et al. 2007): a stiffness ``K`` and a damping ``D``
+that are both switched on by the one step ``s`` over a transition band ``b`` past the limit,
+``s`` being Simbody's quintic step (``SimTK::Function::Step``) that the class uses, so a
+``CoordinateLimitForce`` with the same stiffness, damping and transition gives the same moment
+(tests/systems/test_opensim_stops.py). OpenSim states a rotational coordinate's parameters in
+degrees: its stiffness is ``K pi / 180`` N m/deg, its damping ``D pi / 180`` N m/(deg/s), its
+transition ``b 180 / pi`` deg. The moment is exactly zero inside the range, and its value, slope
+and curvature are continuous at the limit and at the band's end (s' and s'' vanish at x = 0 and
+x = 1: no kink for the integrator to hunt). The stiffness part is conservative, with the
+potential, per overshoot ``d`` and ``x = d / b``,
 
-    U(d) = K (3 d^4 / (4 b^2) - 2 d^5 / (5 b^3))     (0 <= d <= b)
-    U(d) = K (0.35 b^2 + (d^2 - b^2) / 2)           (d > b)
+    U(d) = K b^2 (2 x^5 - 5 x^6 / 2 + 6 x^7 / 7)     (0 <= d <= b)
+    U(d) = K (5 b^2 / 14 + (d^2 - b^2) / 2)          (d > b)
 
-per overshoot ``d``; the damping part only dissipates (``-D s v^2 <= 0``).
+the same as OpenSim's ``computePotentialEnergy``; the damping part only dissipates
+(``-D s v^2 <= 0``).
 
 Parameters. No physiological set of end-of-range moments for the shoulder, elbow and wrist was
 found that could be confirmed from two independent copies (Riener & Edrich 1999 covers the hip,
@@ -135,7 +142,7 @@ class JointStops:
 def _smooth_step(x):
     """s(x) and ds/dx of the module docstring."""
     x = np.clip(x, 0.0, 1.0)
-    return x * x * (3.0 - 2.0 * x), 6.0 * x * (1.0 - x)
+    return x ** 3 * (10.0 + x * (6.0 * x - 15.0)), 30.0 * (x * (1.0 - x)) ** 2
 
 
 def passive_moment(stops: JointStops, q, v) -> np.ndarray:
@@ -152,7 +159,7 @@ def passive_moment(stops: JointStops, q, v) -> np.ndarray:
             continue
         overshoot, sign = (angle - upper, -1.0) if angle > upper else (lower - angle, 1.0)
         x = min(overshoot / float(stops.band[i]), 1.0)
-        ramp = x * x * (3.0 - 2.0 * x)
+        ramp = x * x * x * (10.0 + x * (6.0 * x - 15.0))
         moment[i] = (sign * float(stops.stiffness[i]) * overshoot
                      - float(stops.damping[i]) * speed) * ramp
     return moment
@@ -181,8 +188,8 @@ def passive_moment_curvature(stops: JointStops, q, v):
     """(d2P/dq2, d2P/dq dv), (n,) or (k, n) each: the moment's second derivatives (d2P/dv2 is
     zero, P being linear in v), each joint's own. With d the overshoot, x = d / b, s(x) the
     smooth step and g = sign K d - D v, P = s g, so d2P/dq2 = s'' g / b^2 + 2 sign K s' / b and
-    d2P/dq dv = sign D s' / b (dd/dq = -sign), with s'' = 6 - 12 x inside the band and every
-    derivative of s zero past it."""
+    d2P/dq dv = sign D s' / b (dd/dq = -sign), with s' = 30 x^2 (1 - x)^2 and
+    s'' = 60 x (1 - x) (1 - 2 x) inside the band and every derivative of s zero past it."""
     q, v = np.asarray(q, float), np.asarray(v, float)
     K, D, b = stops.stiffness, stops.damping, stops.band
     by_angle, across = np.zeros_like(q), np.zeros_like(q)
@@ -193,8 +200,8 @@ def passive_moment_curvature(stops: JointStops, q, v):
         d = np.where(past, overshoot, 0.0)
         x = d / b
         within = past & (x < 1.0)
-        ds = np.where(within, 6.0 * x * (1.0 - x), 0.0)
-        d2s = np.where(within, 6.0 - 12.0 * x, 0.0)
+        ds = np.where(within, 30.0 * (x * (1.0 - x)) ** 2, 0.0)
+        d2s = np.where(within, 60.0 * x * (1.0 - x) * (1.0 - 2.0 * x), 0.0)
         by_angle += d2s * (sign * K * d - D * v) / b ** 2 + 2.0 * sign * K * ds / b
         across += sign * D * ds / b
     return by_angle, across
@@ -208,7 +215,8 @@ def stop_potential_energy(stops: JointStops, q) -> float:
     total = 0.0
     for overshoot in (q - stops.q_upper, stops.q_lower - q):
         d = np.maximum(overshoot, 0.0)
-        within = K * (0.75 * d ** 4 / b ** 2 - 0.4 * d ** 5 / b ** 3)
-        beyond = K * (0.35 * b ** 2 + 0.5 * (d ** 2 - b ** 2))
+        x = np.minimum(d / b, 1.0)
+        within = K * b ** 2 * x ** 5 * (2.0 - 2.5 * x + 6.0 / 7.0 * x ** 2)
+        beyond = K * (5.0 / 14.0 * b ** 2 + 0.5 * (d ** 2 - b ** 2))
         total += float(np.sum(np.where(d <= b, within, beyond)))
     return total

@@ -43,7 +43,7 @@ def test_moment_rises_over_the_band_to_the_full_stiffness_beyond_it(limb, oversh
     K, D, b = 200.0, 1.5, 0.05
     stops = stops_of(limb, K, D, b)
     x = min(overshoot / b, 1.0)
-    ramp = 3 * x ** 2 - 2 * x ** 3  # written out here, not taken from the module
+    ramp = 10 * x ** 3 - 15 * x ** 4 + 6 * x ** 5  # Simbody's step, written out here
     speed = 0.7
     q = np.array(limb.q_upper) + np.array([overshoot, 0.0, 0.0]) - np.array([0, 0.1, 0.1])
     moment = passive_moment(stops, q, np.array([speed, 0.0, 0.0]))
