@@ -3,9 +3,15 @@
 (a) the stop's moment at angles and speeds through and past its transition band, (b) the arm
 released to bounce on the stop for 2 s, each side integrated at tight accuracy (OpenSim's Manager,
 Drake's error-controlled RK5 on our plant). OpenSim states a rotational coordinate's stiffness in
-N m/deg, its damping in N m/(deg/s) and its transition in deg (systems/body/joint_stops.py)."""
+N m/deg, its damping in N m/(deg/s) and its transition in deg (systems/body/joint_stops.py).
 
-import math
+OpenSim runs in a process of its own (tests/systems/opensim_arm.py says why)."""
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,15 +23,17 @@ from limb_mpc.systems.body.arm_parameters import ArmParameters
 from limb_mpc.systems.body.joint_stops import JointStopsConfig, passive_moment
 from limb_mpc.systems.plant.arm_system import RecursiveLagrangianArm
 
-osim = pytest.importorskip(
-    "opensim", reason="OpenSim's Python package (pip install opensim) is not installed: the "
-    "comparison with its CoordinateLimitForce needs it")
+pytestmark = pytest.mark.skipif(
+    importlib.util.find_spec("opensim") is None,
+    reason="OpenSim's Python package (pip install opensim) is not installed: the comparison "
+    "with its CoordinateLimitForce needs it")
 
+OPENSIM_SIDE = Path(__file__).with_name("opensim_arm.py")
 # The thesis limb's upper arm and forearm; the elbow's range narrowed so the falling arm swings
 # the forearm into its stops; a soft stop so a bounce crosses the whole band.
-LENGTH = np.array([0.29827, 0.247374])
-MASS = np.array([2.8, 0.6])
-PLANAR_INERTIA = np.array([0.233, 0.00305])  # kg m^2 about each centre of mass, normal to plane
+LENGTH = [0.29827, 0.247374]  # m
+MASS = [2.8, 0.6]  # kg
+PLANAR_INERTIA = [0.233, 0.00305]  # kg m^2 about each centre of mass, normal to the plane
 ELBOW_RANGE = (-0.5, 0.4)  # rad
 STIFFNESS, DAMPING, BAND = 40.0, 0.3, 0.04  # N m/rad, N m s/rad, rad
 Q0, V0 = np.array([0.0, 0.2]), np.array([0.0, 4.0])  # rad, rad/s
@@ -34,10 +42,11 @@ Q0, V0 = np.array([0.0, 0.2]), np.array([0.0, 4.0])  # rad, rad/s
 def our_arm() -> ArmParameters:
     inertia = np.array([np.diag([0.01 * izz, izz, izz]) for izz in PLANAR_INERTIA])
     return ArmParameters(
-        a=LENGTH, d=np.zeros(2), alpha=np.zeros(2), theta_offset=np.zeros(2), mass=MASS,
-        com=np.array([[-li / 2, 0.0, 0.0] for li in LENGTH]), inertia=inertia,
-        q_lower=np.array([-10.0, ELBOW_RANGE[0]]), q_upper=np.array([10.0, ELBOW_RANGE[1]]),
-        tau_lower=np.array([-50.0, -50.0]), tau_upper=np.array([50.0, 50.0]))
+        a=np.array(LENGTH), d=np.zeros(2), alpha=np.zeros(2), theta_offset=np.zeros(2),
+        mass=np.array(MASS), com=np.array([[-li / 2, 0.0, 0.0] for li in LENGTH]),
+        inertia=inertia, q_lower=np.array([-10.0, ELBOW_RANGE[0]]),
+        q_upper=np.array([10.0, ELBOW_RANGE[1]]), tau_lower=np.array([-50.0, -50.0]),
+        tau_upper=np.array([50.0, 50.0]))
 
 
 def our_stops(arm, stiffness=STIFFNESS, damping=DAMPING, band=BAND):
@@ -46,88 +55,47 @@ def our_stops(arm, stiffness=STIFFNESS, damping=DAMPING, band=BAND):
     return JointStopsConfig([0.0, stiffness], [0.0, damping], [band]).resolve(arm)
 
 
-def opensim_arm(stiffness=STIFFNESS, damping=DAMPING, band=BAND):
-    """(model, elbow coordinate, limit force) of the same arm in OpenSim: each body's frame at its
-    proximal joint, its x axis along the link, the pin joints about z."""
-    osim.Logger.setLevelString("error")
-    model = osim.Model()
-    model.setGravity(osim.Vec3(0.0, -9.81, 0.0))
-    parent, offset, coordinates = model.getGround(), 0.0, []
-    for i, name in enumerate(("upper_arm", "forearm")):
-        izz = PLANAR_INERTIA[i]
-        body = osim.Body(name, MASS[i], osim.Vec3(LENGTH[i] / 2, 0.0, 0.0),
-                         osim.Inertia(0.01 * izz, izz, izz))
-        model.addBody(body)
-        joint = osim.PinJoint(f"{name}_joint", parent, osim.Vec3(offset, 0.0, 0.0),
-                              osim.Vec3(0.0), body, osim.Vec3(0.0), osim.Vec3(0.0))
-        coordinate = joint.upd_coordinates(0)
-        coordinate.setName(f"q{i + 1}")
-        coordinate.setRangeMin(-10.0)
-        coordinate.setRangeMax(10.0)
-        model.addJoint(joint)
-        coordinates.append(coordinate)
-        parent, offset = body, LENGTH[i]
-    force = osim.CoordinateLimitForce()
-    force.set_coordinate("q2")
-    per_degree = math.pi / 180.0
-    force.setUpperLimit(math.degrees(ELBOW_RANGE[1]))
-    force.setLowerLimit(math.degrees(ELBOW_RANGE[0]))
-    force.setUpperStiffness(stiffness * per_degree)  # N m/deg
-    force.setLowerStiffness(stiffness * per_degree)
-    force.setDamping(damping * per_degree)  # N m/(deg/s)
-    force.setTransition(math.degrees(band))  # deg
-    model.addForce(force)
-    return model, coordinates, force
+def ask_opensim(**request):
+    """The answer of tests/systems/opensim_arm.py for the arm above."""
+    arm = {"length": LENGTH, "mass": MASS, "inertia": PLANAR_INERTIA, "stop": elbow_stop()}
+    done = subprocess.run([sys.executable, str(OPENSIM_SIDE)],
+                          input=json.dumps({"arm": arm, **request}), capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
 
 
-@pytest.mark.parametrize("stiffness, damping, band", [(STIFFNESS, DAMPING, BAND),
-                                                      (600.0, 12.0, 0.05), (120.0, 0.0, 0.02)])
-def test_the_moment_is_opensims_through_and_past_the_band(stiffness, damping, band):
-    arm = our_arm()
-    stops = our_stops(arm, stiffness, damping, band)
-    model, coordinates, force = opensim_arm(stiffness, damping, band)
-    state = model.initSystem()
+def elbow_stop(stiffness=STIFFNESS, damping=DAMPING, band=BAND) -> dict:
+    return {"lower": ELBOW_RANGE[0], "upper": ELBOW_RANGE[1], "stiffness": stiffness,
+            "damping": damping, "band": band}
+
+
+def test_the_moment_is_opensims_through_and_past_the_band():
+    """Three stops (soft, stiff and heavily damped, undamped and narrow), one OpenSim process."""
     rng = np.random.default_rng(3)
-    relative = []
-    for limit, outward in ((ELBOW_RANGE[1], 1.0), (ELBOW_RANGE[0], -1.0)):
-        # Inside the range, across the band (its ends too) and past it.
-        for overshoot in np.concatenate([[-0.1, 0.0], np.linspace(0.0, 1.0, 41)[1:] * band,
-                                         [1.5 * band, 3.0 * band]]):
-            for speed in np.concatenate([[0.0], rng.normal(0.0, 2.0, 3)]):
-                q = np.array([0.3, limit + outward * overshoot])
-                v = np.array([-0.5, speed])
-                coordinates[0].setValue(state, q[0], False)
-                coordinates[1].setValue(state, q[1], False)
-                coordinates[0].setSpeedValue(state, v[0])
-                coordinates[1].setSpeedValue(state, v[1])
-                model.realizeVelocity(state)
-                theirs = force.calcLimitForce(state)
-                ours = passive_moment(stops, q, v)
-                assert ours[0] == 0.0
-                if overshoot <= 0.0:
-                    assert theirs == 0.0 and ours[1] == 0.0
-                    continue
-                assert theirs != 0.0
-                relative.append(abs(ours[1] - theirs) / abs(theirs))
-    assert len(relative) > 300
-    assert max(relative) < 1e-9
-
-
-def opensim_angles(times) -> np.ndarray:
-    model, coordinates, _ = opensim_arm()
-    state = model.initSystem()
-    for coordinate, q, v in zip(coordinates, Q0, V0):
-        coordinate.setValue(state, q, False)
-        coordinate.setSpeedValue(state, v)
-    manager = osim.Manager(model)
-    manager.setIntegratorAccuracy(1e-10)
-    state.setTime(0.0)
-    manager.initialize(state)
-    angles = []
-    for t in times:
-        state = manager.integrate(t)
-        angles.append([coordinate.getValue(state) for coordinate in coordinates])
-    return np.array(angles)
+    cases = []
+    for stiffness, damping, band in ((STIFFNESS, DAMPING, BAND), (600.0, 12.0, 0.05),
+                                     (120.0, 0.0, 0.02)):
+        rows = []
+        for limit, outward in ((ELBOW_RANGE[1], 1.0), (ELBOW_RANGE[0], -1.0)):
+            # Inside the range, on the limit, across the band (its end too) and past it.
+            for overshoot in np.concatenate([[-0.1, 0.0], np.linspace(0.0, 1.0, 41)[1:] * band,
+                                             [1.5 * band, 3.0 * band]]):
+                for speed in np.concatenate([[0.0], rng.normal(0.0, 2.0, 3)]):
+                    rows.append([0.3, limit + outward * overshoot, -0.5, speed])
+        cases.append((our_stops(our_arm(), stiffness, damping, band), np.array(rows),
+                      elbow_stop(stiffness, damping, band)))
+    answers = ask_opensim(moments=[{"stop": stop, "rows": rows.tolist()}
+                                   for _, rows, stop in cases])
+    for (stops, rows, _), theirs in zip(cases, answers):
+        theirs = np.array(theirs)
+        ours = np.array([passive_moment(stops, row[:2], row[2:]) for row in rows])
+        assert not ours[:, 0].any()
+        inside = (rows[:, 1] >= ELBOW_RANGE[0]) & (rows[:, 1] <= ELBOW_RANGE[1])
+        assert not theirs[inside].any() and not ours[inside, 1].any()
+        assert np.all(theirs[~inside] != 0.0) and np.count_nonzero(~inside) > 300
+        relative = np.abs(ours[~inside, 1] - theirs[~inside]) / np.abs(theirs[~inside])
+        assert np.max(relative) < 1e-9
 
 
 def our_angles(times) -> np.ndarray:
@@ -137,8 +105,7 @@ def our_angles(times) -> np.ndarray:
                                                      joint_stops=our_stops(arm)))
     zero = builder.AddSystem(ConstantVectorSource(np.zeros(2)))
     builder.Connect(zero.get_output_port(), plant.actuation_port)
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
+    simulator = Simulator(builder.Build())
     ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta5", accuracy=1e-11,
                                          max_step_size=0.005, use_error_control=True), simulator)
     context = plant.GetMyContextFromRoot(simulator.get_context())
@@ -152,7 +119,9 @@ def our_angles(times) -> np.ndarray:
 @pytest.mark.slow
 def test_the_arm_bouncing_on_the_stop_moves_as_opensims():
     times = np.linspace(0.01, 2.0, 200)
-    ours, theirs = our_angles(times), opensim_angles(times)
+    ours = our_angles(times)
+    theirs = np.array(ask_opensim(q0=Q0.tolist(), v0=V0.tolist(), times=times.tolist(),
+                                  accuracy=1e-10))
     # The test's premise: the forearm enters the stops, crosses the band and comes back, more
     # than once.
     overshoot = np.maximum(ours[:, 1] - ELBOW_RANGE[1], ELBOW_RANGE[0] - ours[:, 1])
