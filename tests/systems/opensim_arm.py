@@ -4,8 +4,9 @@ in for the casadi package's and break its import there.
 
 Reads one JSON request on standard input, the arm and its elbow stop in our units (m, kg, kg m^2,
 rad, N m/rad, N m s/rad) and what to compute: ``"moments"`` (a list of elbow stops, each with
-its rows q1, q2, v1, v2: the limit force's moment at each) or ``"times"`` (the arm released from ``q0``, ``v0`` under gravity alone,
-its angles at each time, OpenSim's Manager at ``accuracy``). Writes the answer as JSON.
+its rows q1, q2, v1, v2: the limit force's moment at each) or ``"times"`` (the arm released
+from ``q0``, ``v0`` under gravity alone, its angles at each time, OpenSim's Manager at
+``accuracy``). Writes the answer as JSON.
 """
 
 import json
