@@ -57,6 +57,7 @@ def serial_run(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_run_writes_every_documented_file(serial_run):
     names = {path.name for path in serial_run.iterdir()}
     assert {"metrics.json", "timeseries.npz", "scenario.yaml", "angle_error.png",
@@ -109,6 +110,7 @@ def test_metrics_json_holds_the_documented_keys(serial_run):
         assert any("desired_q[1]" in w for w in entry["warnings"])
 
 
+@pytest.mark.slow
 def test_run_prints_progress_and_a_table_of_the_main_metrics(tmp_path, capsys):
     code, out, err = run(capsys, "run", "case1", *SHORT, "--variant", "known", "--jobs", "1",
                          "--out", tmp_path / "one")
@@ -126,6 +128,7 @@ def test_parallel_run_gives_the_same_arrays_as_the_serial_one(serial_run, tmp_pa
     assert_same_arrays(load_arrays(serial_run), load_arrays(out))
 
 
+@pytest.mark.slow
 def test_the_resolved_scenario_yaml_reruns_to_the_same_arrays(serial_run, tmp_path):
     out = tmp_path / "again"
     assert main(["run", str(serial_run / "scenario.yaml"), "--variant", "known", "--jobs", "1",
@@ -189,6 +192,7 @@ def test_a_failed_run_leaves_the_previous_folder_intact(previous_run, capsys, mo
     assert [p.name for p in out.parent.iterdir()] == ["case1"]  # no temporary folder left
 
 
+@pytest.mark.slow
 def test_a_failed_parallel_run_leaves_the_previous_folder_intact(previous_run):
     from limb_mpc.diagrams.runner import RunError, prepare_run, run_scenario
 
@@ -223,6 +227,7 @@ def test_an_interrupted_run_leaves_the_previous_folder_intact(previous_run, caps
     assert [p.name for p in out.parent.iterdir()] == ["case1"]
 
 
+@pytest.mark.slow
 def test_a_new_run_replaces_the_previous_folder(previous_run, capsys):
     out, before = previous_run
     (out / "stale.png").write_bytes(b"old")
@@ -302,6 +307,7 @@ def test_a_run_without_figures_imports_no_matplotlib_and_on_cached_kernels_no_ca
     assert code == "2" and "dt: unknown key" in err and loaded <= {"numpy", "pydrake"}
 
 
+@pytest.mark.slow
 def test_plot_redraws_the_figures_from_the_saved_files(previous_run, capsys):
     out, _ = previous_run
     for figure in out.glob("*.png"):
@@ -318,6 +324,7 @@ def test_plot_and_animate_of_a_folder_that_is_not_a_run_exit_2(tmp_path, capsys)
         assert code == 2 and err.startswith("error: ") and "timeseries.npz" in err
 
 
+@pytest.mark.slow
 def test_animate_writes_a_gif_of_the_chosen_variant(previous_run, capsys):
     pytest.importorskip("limb_mpc.diagrams.animation")
     out, _ = previous_run
@@ -362,6 +369,7 @@ def test_a_bad_set_is_named_by_the_set_argument_as_typed(argument, expected, tmp
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_set_of_an_index_into_the_default_arm_reaches_the_run(tmp_path, capsys):
     out = tmp_path / "heavy"
     code, _, err = run(capsys, "run", "case1", *SHORT, "--set", "arm.mass[0]=3.5", "--variant",

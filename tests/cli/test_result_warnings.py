@@ -33,6 +33,7 @@ def test_a_run_whose_every_solve_fails_is_warned_of_on_stderr_and_in_its_metrics
     assert any(w.startswith(expected) for w in saved.metrics["variants"]["unknown"]["warnings"])
 
 
+@pytest.mark.slow
 def test_a_run_whose_solves_succeed_has_no_such_warning(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["run", "case1", *QUICK, "--out", str(out)]) == 0
@@ -40,6 +41,7 @@ def test_a_run_whose_solves_succeed_has_no_such_warning(tmp_path, capsys):
     assert not any("solves failed" in w for w in load_run(out).metrics["warnings"])
 
 
+@pytest.mark.slow
 def test_a_reach_that_no_controller_update_sees_is_warned_of():
     # Updates every 0.05 s fall at 2.00 and 2.05: none in [2.01, 2.04), the second reach.
     _, _, [(_, _, warnings)] = load_and_validate(
@@ -63,6 +65,7 @@ def test_a_reach_that_no_controller_update_sees_is_warned_of():
     assert not any("desired.reaches[1]" in w for w in warnings)
 
 
+@pytest.mark.slow
 def test_solver_chatter_on_file_descriptor_1_goes_to_stderr(tmp_path, capfd, monkeypatch):
     real = runner.simulate_loop
 

@@ -79,6 +79,7 @@ def test_frames_are_sampled_at_fps_of_simulated_time():
         animation.frame_indices(t, fps=0)
 
 
+@pytest.mark.slow
 def test_gif_has_one_frame_per_step_of_the_frame_rate(tmp_path):
     run_dir = make_run_folder(tmp_path / "run", duration=1.0)
     gif = animation.animate_run(run_dir, variant="known", fps=10)
@@ -92,6 +93,7 @@ def test_gif_has_one_frame_per_step_of_the_frame_rate(tmp_path):
         assert image.size[0] == image.size[1]  # the planar limb: one view, square
 
 
+@pytest.mark.slow
 def test_gif_of_the_spatial_arm_shows_two_projections_side_by_side(tmp_path):
     run_dir = make_run_folder(tmp_path / "run", ("unknown",), arm=SPATIAL, duration=0.6,
                               window=(0.2, 0.5))

@@ -27,6 +27,7 @@ def _folder(tmp_path):
     return make_run_folder(tmp_path / "run", variant_names=("known",), duration=0.5)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("array, value", [("q", np.nan), ("tau", np.inf), ("v", -np.inf)])
 def test_plot_draws_up_to_the_first_sample_that_is_not_finite(tmp_path, capsys, array, value):
     folder = _folder(tmp_path)

@@ -28,6 +28,7 @@ def assert_valid_png(path: Path) -> None:
     assert 800 <= width <= 2000 and 500 <= height <= 3000
 
 
+@pytest.mark.slow
 def test_angle_error_and_torque_figures_are_valid_pngs(tmp_path):
     run_dir = make_run_folder(tmp_path / "run")
     paths = plots.plot_run(run_dir)
@@ -76,6 +77,7 @@ def test_plot_run_needs_only_the_saved_files(tmp_path):
         assert_valid_png(moved / name)
 
 
+@pytest.mark.slow
 def test_run_without_disturbances_plots(tmp_path):
     run_dir = make_run_folder(tmp_path / "run", ("window_2",), window=(0.0, 0.0))
     with np.load(run_dir / "timeseries.npz") as saved:
@@ -134,6 +136,7 @@ def test_seven_joint_figures_give_every_joint_a_readable_subplot(tmp_path):
         assert image.size[1] <= 1.4 * three_joint_height  # 7 joints in 4 rows, not 7
 
 
+@pytest.mark.slow
 def test_seven_joint_figure_draws_one_subplot_per_joint_labelled_in_order(tmp_path):
     run_dir = make_run_folder(tmp_path / "run", ("unknown",), arm=ArmParameters.spatial_arm_7dof())
     variants = load_run(run_dir).variants
@@ -160,6 +163,7 @@ def _drawn_figures(monkeypatch, draw) -> list:
     return figures
 
 
+@pytest.mark.slow
 def test_titles_sit_on_their_axes_and_clear_of_a_y_offset_text(tmp_path, monkeypatch):
     # Joint 3 held within 1e-7 rad of 0.1 rad: its y axis needs an offset text ("+1e-1" above
     # the axis, on the left), beside the note of its off-scale limits (on the right). Torques

@@ -104,6 +104,7 @@ def test_a_run_saves_every_array_the_status_column_names_and_the_arm(tmp_path):
     assert saved.variant_scenario("known")["duration"] == 0.3
 
 
+@pytest.mark.slow
 def test_a_rerun_replaces_the_folder_but_keeps_its_animation(tmp_path):
     out = tmp_path / "case1"
     run_scenario("case1", out=out, variants=["unknown"], sets=SHORT, jobs=1, plots=False)

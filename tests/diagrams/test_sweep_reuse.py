@@ -61,6 +61,7 @@ def test_points_run_on_reused_parts_match_fresh_builds_to_the_bit(solver, varian
     assert np.max(np.abs(fresh["A"].arrays["q"] - fresh["B"].arrays["q"])) > 1e-3
 
 
+@pytest.mark.slow
 def test_points_of_other_starts_run_again_on_one_diagram_and_match_fresh_builds():
     """Points that differ in the initial posture alone run on one diagram, each from a fresh
     Context holding its own start: A, B, A give the arrays of diagrams built for each, to the
@@ -123,6 +124,7 @@ def test_part_keys_compare_values_not_caches_nor_identity():
     assert len({part_key([1.0]), part_key([1]), part_key([True])}) == 3
 
 
+@pytest.mark.slow
 def test_a_sweep_builds_the_problem_once_and_writes_the_results_of_fresh_builds(
         tmp_path, monkeypatch):
     """Four points of case1's unknown push in this process: one problem and one set of kernels

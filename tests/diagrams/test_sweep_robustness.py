@@ -110,6 +110,7 @@ variants: [unknown]
     ("local:1000", "local:N: at most"),
     ("tcp://host", "must be tcp://HOST:PORT"),
 ])
+@pytest.mark.slow
 def test_every_bad_scheduler_is_exit_2_with_nothing_written(tmp_path, capsys, monkeypatch,
                                                             address, problem):
     pytest.importorskip("dask.distributed")
@@ -150,6 +151,7 @@ def test_a_folder_that_holds_another_sweep_is_refused_and_left_alone(tmp_path, c
     assert _sweep(capsys, out / "sweep.yaml", "--out", out, "--jobs", "1")[0] == 0
 
 
+@pytest.mark.slow
 def test_damaged_records_are_run_again_and_said_so(tmp_path, capsys):
     spec, out = _spec(tmp_path), tmp_path / "out"
     assert _sweep(capsys, spec, "--out", out, "--jobs", "1")[0] == 0

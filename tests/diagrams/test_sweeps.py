@@ -127,6 +127,7 @@ def test_a_failing_point_is_recorded_and_the_others_go_on(tmp_path, monkeypatch)
     assert rows[2]["disturbances[0].magnitude"] == "8.0"
 
 
+@pytest.mark.slow
 def test_a_rerun_resumes_skipping_the_recorded_points(tmp_path, capsys):
     spec, out = _spec(tmp_path), tmp_path / "out"
     first = run_sweep(spec, out)
@@ -141,6 +142,7 @@ def test_a_rerun_resumes_skipping_the_recorded_points(tmp_path, capsys):
     assert (again.skipped, again.ran) == (4, 0)
 
 
+@pytest.mark.slow
 def test_an_interrupted_sweep_keeps_its_finished_points_and_resumes(tmp_path):
     spec, out = _spec(tmp_path), tmp_path / "out"
 
@@ -221,6 +223,7 @@ def test_bad_scheduler_addresses_are_refused(tmp_path):
             run_sweep(_spec(tmp_path), tmp_path / "out", scheduler=address)
 
 
+@pytest.mark.slow
 def test_the_bundled_sweeps_validate():
     assert set(bundled_sweeps()) >= {"push_magnitude", "window_weights", "population"}
     for name in bundled_sweeps():

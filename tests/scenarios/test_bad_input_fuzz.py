@@ -421,6 +421,7 @@ def test_yaml_merge_keys_and_anchors_are_not_mistaken_for_bad_input(tmp_path):
     assert scenario.disturbances[1].magnitude == 4.0
 
 
+@pytest.mark.slow
 def test_a_speed_bound_too_low_is_not_bad_input_but_a_diverged_variant(tmp_path, capsys):
     out = tmp_path / "out"
     code = main(["run", "case1", "--variant", "unknown", "--set", "duration=0.3", "--set",
@@ -604,6 +605,7 @@ def _known_keys(schema) -> set:
     return set(fields)
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(site=st.sampled_from(UNKNOWN_KEY_SITES), in_a_variant=st.booleans(), key=IDENTIFIER,
        value=st.integers(0, 99))

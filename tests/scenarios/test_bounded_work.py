@@ -75,6 +75,7 @@ def test_force_lifts_the_caps(tmp_path, capsys, no_simulation):
     assert code == 1 and "reached the simulation" in err  # past the check, into the run
 
 
+@pytest.mark.slow
 def test_the_caps_leave_every_bundled_scenario_room():
     from limb_mpc.scenarios import bundled_scenarios
 
@@ -150,6 +151,7 @@ def test_an_animation_past_the_frame_cap_is_refused_before_drawing(tmp_path, cap
     assert not (tmp_path / "run.animations").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("depth", [60, 3000])
 def test_a_value_nested_too_deep_is_refused_not_a_crash(depth, tmp_path):
     path = tmp_path / "deep.yaml"

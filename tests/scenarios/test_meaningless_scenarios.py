@@ -137,6 +137,7 @@ def test_a_log_period_longer_than_the_controller_period_is_bad_input(tmp_path, c
         "controller's update period, got 0.06\n")
 
 
+@pytest.mark.slow
 def test_the_warnings_reach_the_command_line_and_metrics_json(tmp_path, capsys):
     path = _file(tmp_path, {**PUSH, "direction_deg": 450.0}, duration=0.1)
     out = tmp_path / "out"

@@ -62,6 +62,7 @@ def test_a_target_out_of_reach_names_the_key_and_the_distance(tmp_path):
         _load(tmp_path, "desired: {target: [2.0, 0.0]}\n")
 
 
+@pytest.mark.slow
 def test_nearest_takes_the_nearest_posture_with_a_warning(tmp_path, limb):
     scenario, warnings = _load(tmp_path, "desired: {target: [2.0, 0.0], nearest: true}\n")
     assert len(warnings) == 1 and "desired.target" in warnings[0] and "out of reach" in warnings[0]

@@ -205,6 +205,7 @@ def test_mean_rejects_a_reversed_interval():
 CASE_2_STEP_STARTS = 0.05 * np.arange(8, 90)  # every step from the onset at 0.4 s to 4.45 s
 
 
+@pytest.mark.slow
 def test_case_2_phase_0_point_values_vanish_while_step_means_alternate():
     d = case_2(phase=0.0)
     point = np.array([force_vector(d, t)[1] for t in CASE_2_STEP_STARTS])

@@ -83,6 +83,7 @@ def pushed_limb_run(limb, q0):
     return simulate(limb, q0, np.zeros(3), PUSH_ACCURACY, [CONSTANT_PUSH])
 
 
+@pytest.mark.slow
 def test_passive_limb_swings_through_a_large_motion(limb, passive_limb_runs):
     """Guards the energy tests against a trivial run: the arm really falls and swings."""
     states = passive_limb_runs[ACCURACY]
@@ -101,6 +102,7 @@ def test_tightening_accuracy_100x_reduces_energy_drift(limb, passive_limb_runs):
     assert drift[ACCURACY / 100] < drift[ACCURACY] / 10
 
 
+@pytest.mark.slow
 def test_passive_spatial_arm_conserves_energy_to_integrator_accuracy():
     params = ArmParameters.spatial_arm_7dof()
     accuracy = 1e-7
@@ -110,6 +112,7 @@ def test_passive_spatial_arm_conserves_energy_to_integrator_accuracy():
     assert 0 < relative_energy_drift(params, states) < accuracy
 
 
+@pytest.mark.slow
 def test_constant_point_force_does_work_equal_to_energy_change(limb, pushed_limb_run):
     """E(t) - E(0) = integral of v . J^T F dt = F . (p(t) - p(0)) for a constant force F."""
     states = pushed_limb_run

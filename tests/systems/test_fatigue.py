@@ -167,6 +167,7 @@ def test_fatigue_reaches_the_scenario_from_yaml_and_set():
     assert scenario.fatigue() is None
 
 
+@pytest.mark.slow
 def test_an_aware_controller_plans_within_todays_capacity():
     """From Python: a 2 s hold of 65% of the shoulder's fresh maximum (a 120 N push down at
     the elbow, 36 N m, and the arm's weight) with fatigue that runs 100 times faster than the

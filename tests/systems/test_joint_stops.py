@@ -128,6 +128,7 @@ def test_a_stiff_stop_without_damping_conserves_energy_and_bounces_the_arm_back(
     assert np.ptp(energy) < 1e-6 * max(kinetic)
 
 
+@pytest.mark.slow
 def test_damping_only_dissipates_energy_at_the_stop(limb):
     stops = stops_of(limb, stiffness=300.0, damping=2.0)
     q0 = np.array([0.3, limb.q_upper[1] - 0.01, 0.0])

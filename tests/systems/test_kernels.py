@@ -96,6 +96,7 @@ def test_compiled_forward_dynamics_equals_multibody_plant(arm):
         assert np.max(np.abs(ours - expected)) < 1e-9 * (1.0 + np.max(np.abs(expected)))
 
 
+@pytest.mark.slow
 def test_a_kernel_is_built_once_and_then_loaded_from_the_cache(tmp_path, monkeypatch):
     monkeypatch.setenv("LIMB_MPC_CACHE", str(tmp_path))
     params = ArmParameters.upper_limb_50th()

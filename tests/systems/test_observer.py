@@ -98,6 +98,7 @@ def test_momentum_terms_equal_finite_differences_of_the_mass_matrix(limb):
         np.testing.assert_allclose(rate, expected, rtol=1e-7, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_with_the_observer_an_unknown_push_is_held_as_a_measured_one_is(limb, q0):
     """Case 1's unknown 4 N push at the elbow: with the observer the arm is held, from 1.0 s
     to 4.4 s, within 1e-3 rad of where the measured variant holds it (without, 0.1 rad off)."""

@@ -58,6 +58,7 @@ def test_predicted_hand_is_at_the_target_by_multibody_plant(request, oracles, ar
     assert _in_limits(arm, result.q)
 
 
+@pytest.mark.slow
 def test_all_weight_on_joint_displacement_returns_the_neutral_posture(limb, spatial_arm):
     weights = PostureWeights(joint_displacement=1.0, discomfort=0.0, potential_energy=0.0)
     for arm, neutral in ((limb, np.array([1.1, -1.0, 0.2])),

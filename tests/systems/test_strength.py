@@ -103,6 +103,7 @@ def test_a_strength_of_the_wrong_length_is_refused_before_anything_runs():
                                                               "negative": SHOULDER}]})])
 
 
+@pytest.mark.slow
 def test_a_scenario_with_strength_surfaces_runs_and_reports_their_use(tmp_path):
     joint = {"positive": SHOULDER, "negative": SHOULDER, "zero": 0.0}
     from limb_mpc.diagrams.runner import run_scenario
