@@ -9,8 +9,8 @@ description: |
 #   joint limits lower [-0.401, -2.58, -0.9861], upper [2.155, -0.218, 1.2042] rad,
 #   torque limits lower [-47, -58.7, -6], upper [66, 60.3, 12.2] N m.
 # joint_stops: null keeps the thesis's robot arm: its joint 2 is held at its upper limit
-# (qd2 = 0 lies beyond it), where a stop would touch it and move the trajectories by up to
-# 1e-3 rad (docs/human.md, "Joint stops").
+# (qd2 = 0 lies beyond it), where a stop would touch it and move the trajectories (by how much: docs/human.md,
+# "Joint stops").
 arm: {joint_stops: null}
 
 # Table 5, "Input Parameters".
