@@ -23,7 +23,7 @@ from typing import Sequence
 import numpy as np
 from pydrake.systems.analysis import SimulatorConfig
 
-from limb_mpc.scenarios.schema import Scenario, default_simulator_config
+from limb_mpc.scenarios.schema import Scenario, default_simulator_config, picklable_state
 from limb_mpc.systems.body.arm_parameters import ArmParameters
 from limb_mpc.systems.body.fatigue import FatigueParameters
 from limb_mpc.systems.body.joint_stops import JointStops
@@ -132,11 +132,7 @@ class ClosedLoop:
         return dataclasses.replace(self, **changes)
 
     def __getstate__(self) -> dict:
-        # Drake's SimulatorConfig does not pickle: a worker process gets its fields.
-        state = dict(self.__dict__)
-        state["simulator"] = {f.name: getattr(self.simulator, f.name)
-                              for f in SimulatorConfig.__fields__}
-        return state
+        return picklable_state(self)
 
     def __setstate__(self, state: dict) -> None:
         for name, value in state.items():

@@ -67,6 +67,15 @@ def default_simulator_config() -> SimulatorConfig:
     return SimulatorConfig(integration_scheme="runge_kutta3", accuracy=1e-6, max_step_size=0.01)
 
 
+def picklable_state(holder) -> dict:
+    """``holder.__dict__`` with its ``simulator`` as its fields: Drake's SimulatorConfig does not
+    pickle, so a worker process gets the fields and builds it again."""
+    state = dict(holder.__dict__)
+    state["simulator"] = {f.name: getattr(holder.simulator, f.name)
+                          for f in SimulatorConfig.__fields__}
+    return state
+
+
 BASE_VARIANT = "base"
 # Thesis Table 5: the initial joint angles of every case (rad).
 THESIS_INITIAL_Q = [1.39623, -0.6108, 0.26179]
@@ -338,11 +347,7 @@ class Scenario:
         "a joint faster than this stops the run as diverged"))
 
     def __getstate__(self) -> dict:
-        # Drake's SimulatorConfig does not pickle: a worker process gets its fields.
-        state = dict(self.__dict__)
-        state["simulator"] = {f.name: getattr(self.simulator, f.name)
-                              for f in SimulatorConfig.__fields__}
-        return state
+        return picklable_state(self)
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state, simulator=SimulatorConfig(**state["simulator"]))
