@@ -50,6 +50,7 @@ from limb_mpc.systems.body.arm_parameters import ArmParameters
 from limb_mpc.systems.codegen import kernels
 from limb_mpc.systems.control.mpc import MpcSettings
 from limb_mpc.systems.control.mpc_problem import MpcProblem
+from limb_mpc.systems.control.mpc_policy import solve_with_retries
 from limb_mpc.systems.control.mpc_solvers import make_solver
 from limb_mpc.systems.plant.disturbances import Disturbance
 # benchmarks/common.py: the script's own folder is on sys.path
@@ -101,12 +102,14 @@ def recorded_states(c: dict, count: int) -> list[np.ndarray]:
 
 
 class Ours:
-    """The problem as the controller solves it: load, warm start, solve (relaxed on failure)."""
+    """An update as the controller makes it: describe, warm start, the package's retry policy
+    (``solve_with_retries``: restarts, then relaxed limits)."""
 
     def __init__(self, c: dict, solver: str = "snopt"):
         self.problem = MpcProblem(c["arm"], MpcSettings(window_steps=c["k"], solver=solver))
         self.solver = make_solver(self.problem)
         self.qd, self.n, self.last, self.multipliers = c["qd"], len(c["qd"]), None, None
+        self.torque = None
         self.initial = np.clip(np.ones(self.n), c["arm"].tau_lower, c["arm"].tau_upper)
 
     def step(self, x) -> tuple[float, np.ndarray | None]:
@@ -118,12 +121,14 @@ class Ours:
         else:
             guess = p.shifted_guess(self.last)
             multipliers = p.shifted_multipliers(self.multipliers)
-        outcome = self.solver.solve(d, guess, multipliers=multipliers)
-        if not outcome.success:
-            outcome = self.solver.solve(d, guess, relax_limits=True, multipliers=multipliers)
+        held = d.gravity_torque() if self.last is None else self.torque
+        outcome = solve_with_retries(self.solver, d, guess, held, relax=True,
+                                     warm_multipliers=multipliers)
         elapsed = (time.perf_counter() - start) * 1e3
-        if outcome.success:
-            self.last, self.multipliers = outcome.solution, outcome.multipliers
+        if not outcome.success:
+            return elapsed, None
+        self.last, self.multipliers, self.torque = (outcome.solution, outcome.multipliers,
+                                                    outcome.torque)
         return elapsed, outcome.torque
 
 
